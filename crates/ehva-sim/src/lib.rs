@@ -6,9 +6,14 @@
 //! Parameters are addressed by their section 5 symbols. This crate does no I/O: callers pass
 //! arrays in and get arrays out.
 
+pub mod drive;
 pub mod edges;
 pub mod effects;
+pub mod integrate;
+pub mod metrics;
 pub mod params;
+pub mod servovalve;
+pub mod statics;
 
 pub mod rng;
 

@@ -102,7 +102,7 @@ params! {
     /// lap of the 3-way inlet edge (positive = overlap)
     x0S: "m" = 3.0e-5;
     /// lap of the 3-way return edge (positive = overlap)
-    x0T: "m" = 3.0e-5;
+    x0T: "m" = 1.5e-5;
     // --- 2 metering edges, 4-way
     /// flow coefficient of edge PA (4-way)
     K_PA: "m^2/(s Pa^0.5)" = 6.0e-4;
@@ -176,7 +176,7 @@ params! {
     /// feedback spring length (lever)
     l_s: "m" = 0.0127;
     /// nozzle flow/pressure feedback factor of the armature
-    chi: "-" = 1.0;
+    chi: "-" = 8.75;
     /// nozzle diameter
     d_d: "m" = 2.5e-3;
     /// flapper length (nozzle lever)
@@ -192,7 +192,7 @@ params! {
     /// spool Coulomb friction
     F_ts: "N" = 0.0;
     /// flow-force angle factor (k_ff = 0.72/sqrt(xi) pi d_s)
-    xi: "-" = 1.0;
+    xi: "-" = 1000.0;
     // --- 4 effect catalogue
     /// supply line resistance (supply_dynamics)
     R_s: "Pa s/m^3" = 0.0;

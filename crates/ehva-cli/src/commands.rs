@@ -1,0 +1,247 @@
+//! The subcommands. Each returns the process exit code or an error for `main_with_args`.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde_json::{json, Value};
+
+use ehva_data::{Column, Dataset, Table};
+use ehva_estimate::runmodel::{self, Model, Prediction};
+use ehva_sim::metrics::LiftMetrics;
+use ehva_sim::{Domain, Effect, EffectSet, Params, ServovalveModel};
+
+use crate::{paramfile, InputError, ModelArgs, SimulateArgs};
+
+/// Loads a dataset, checking `[device]` symbols against MODEL.md section 5.
+pub fn load_dataset(dir: &Path) -> Result<(Dataset, ehva_data::LoadReport)> {
+    let known = |s: &str| Params::is_symbol(s);
+    let opts = ehva_data::LoadOptions { known_param: Some(&known) };
+    Ok(ehva_data::load_with(dir, &opts)?)
+}
+
+pub fn validate(dir: &Path) -> Result<i32> {
+    let (ds, report) = load_dataset(dir)?;
+    print!("{report}");
+    // The model must be able to drive every run: catch what DATA.md allows but the physics
+    // cannot use (a [run.params] key that is not a symbol, say) here, not in the middle of a fit.
+    for run in &ds.runs {
+        runmodel::run_overrides(run)?;
+    }
+    println!("ok: {} is a valid ehva-dataset/1 dataset", dir.display());
+    Ok(0)
+}
+
+/// The model of `--params/--effects/--servovalve/--rtol` for a dataset: workbench defaults,
+/// then the dataset's `[device]` (known values), then the parameter file.
+pub fn build_model(args: &ModelArgs, ds: &Dataset) -> Result<(Model, Vec<String>)> {
+    let effects = EffectSet::parse_list(&args.effects)?;
+    let is_drive = ds.device.kind == ehva_data::DeviceKind::ValveDrive;
+    for e in effects.iter() {
+        let ok = if is_drive { e.domain().dynamic() } else { e.domain().static_() };
+        if !ok {
+            return Err(InputError(format!(
+                "effect `{e}` does not apply to a {} dataset (it is a {} effect; see `ehva effects`)",
+                ds.device.kind,
+                if e.domain() == Domain::Static { "static" } else { "dynamic" }
+            ))
+            .into());
+        }
+    }
+    let mut params = runmodel::device_params(ds, &Params::default())?;
+    let mut notes = Vec::new();
+    if let Some(path) = &args.params {
+        let pairs = paramfile::read(path)?;
+        for (k, v) in &pairs {
+            if let Some(dv) = ds.device.params.get(k) {
+                if dv != v {
+                    notes.push(format!(
+                        "{}: `{k}` = {v} overrides the dataset's [device] value {dv}",
+                        path.display()
+                    ));
+                }
+            }
+        }
+        paramfile::apply(&mut params, &pairs);
+    }
+    if !(args.rtol > 0.0 && args.rtol < 0.1) {
+        return Err(InputError(format!("--rtol {} must lie in (0, 0.1)", args.rtol)).into());
+    }
+    let mut model = Model::new(params, effects);
+    model.servovalve = match args.servovalve.as_str() {
+        "two-stage" => ServovalveModel::TwoStage,
+        _ => ServovalveModel::Reduced,
+    };
+    model.sim.rtol = args.rtol;
+    Ok((model, notes))
+}
+
+/// Columns of a run that drive the model (copied to a simulated dataset).
+const INPUT_COLUMNS: &[&str] = &["sample", "t_s", "u_V", "i_A", "dp_Pa", "pcyl_Pa", "pS_Pa"];
+
+/// The simulated twin of a dataset: the runs' input columns plus the simulated channels.
+pub fn simulated_dataset(ds: &Dataset, preds: &[Prediction], source: &str) -> Dataset {
+    let mut out = ds.clone();
+    out.meta.synthetic = true;
+    out.meta.source = Some(source.to_string());
+    out.meta.title = Some(format!("Simulated: {}", ds.meta.title.as_deref().unwrap_or(&ds.meta.name)));
+    for (run, pred) in out.runs.iter_mut().zip(preds) {
+        let input_col = run.input().map(|(k, _)| k.column());
+        let mut table = Table::new();
+        for c in INPUT_COLUMNS {
+            if let Some(v) = run.table.get(c) {
+                table.columns.push(Column::new(*c, v.to_vec()));
+            }
+        }
+        for c in runmodel::model_channels(run.test) {
+            if Some(*c) == input_col {
+                continue;
+            }
+            if let Some(v) = pred.channel(c) {
+                table.columns.push(Column::new(*c, v.to_vec()));
+            }
+        }
+        run.table = table;
+    }
+    out
+}
+
+/// Per-run metrics for `metrics.json`.
+fn run_metrics(ds: &Dataset, preds: &[Prediction], rpm_default: Option<f64>) -> Result<Value> {
+    let mut runs = serde_json::Map::new();
+    for (run, pred) in ds.runs.iter().zip(preds) {
+        let Prediction::Lift(out) = pred else {
+            continue;
+        };
+        let (_, input) = run.input().context("lift run without input")?;
+        let rpm = run.condition("engine_speed_rpm").or(rpm_default);
+        let m = LiftMetrics::from_output(out, input, rpm)?;
+        let events: Vec<Value> = out
+            .events
+            .iter()
+            .map(|e| json!({"t_s": e.t_s, "kind": format!("{:?}", e.kind), "velocity_m_s": e.velocity_m_s}))
+            .collect();
+        runs.insert(
+            run.id.clone(),
+            json!({
+                "opening_delay_s": m.opening_delay_s,
+                "opening_time_s": m.opening_time_s,
+                "closing_time_s": m.closing_time_s,
+                "seating_velocity_m_s": m.seating_velocity_m_s,
+                "max_lift_m": m.max_lift_m,
+                "angle_cross_section_deg_mm": m.angle_cross_section_deg_mm,
+                "engine_speed_rpm": rpm,
+                "events": events,
+                "solver": {"steps": out.stats.steps, "rejected": out.stats.rejected,
+                           "rhs_evals": out.stats.rhs_evals, "jacobians": out.stats.jacobians},
+            }),
+        );
+    }
+    Ok(Value::Object(runs))
+}
+
+fn fmt_opt(v: Option<f64>, scale: f64, prec: usize) -> String {
+    v.map(|x| format!("{:.*}", prec, x * scale)).unwrap_or_else(|| "-".into())
+}
+
+pub fn simulate(a: &SimulateArgs) -> Result<i32> {
+    if let Some(rpm) = a.engine_speed_rpm {
+        if !(rpm.is_finite() && rpm > 0.0) {
+            return Err(InputError(format!("--engine-speed-rpm {rpm} must be a positive number")).into());
+        }
+    }
+    let (ds, _) = load_dataset(&a.dir)?;
+    let (model, notes) = build_model(&a.model, &ds)?;
+    for n in &notes {
+        eprintln!("note: {n}");
+    }
+    let progress = crate::progress::Progress::new("simulate", ds.runs.len(), false);
+    let preds = runmodel::predict_dataset_with(&model, &ds, &|| progress.inc(1))?;
+    progress.finish();
+    let source = format!(
+        "ehva simulate of dataset `{}` ({} runs){}",
+        ds.meta.name,
+        ds.runs.len(),
+        if model.servovalve == ServovalveModel::TwoStage { ", two-stage servovalve" } else { "" }
+    );
+    let sim = simulated_dataset(&ds, &preds, &source);
+    let metrics = json!({
+        "dataset": ds.meta.name,
+        "effects": model.effects.iter().map(|e| e.name()).collect::<Vec<_>>(),
+        "runs": run_metrics(&ds, &preds, a.engine_speed_rpm)?,
+    });
+    crate::outdir::write_atomically(&a.out, |dir| {
+        ehva_data::write(&sim, dir)?;
+        std::fs::write(dir.join("metrics.json"), serde_json::to_string_pretty(&metrics)? + "\n")?;
+        Ok(())
+    })?;
+    // Readable summary on stdout.
+    println!("simulated {} runs of {} -> {}", ds.runs.len(), ds.meta.name, a.out.display());
+    let runs = metrics["runs"].as_object().cloned().unwrap_or_default();
+    if !runs.is_empty() {
+        println!(
+            "{:<22} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9}",
+            "run", "delay ms", "open ms", "close ms", "seat m/s", "lift mm", "ACS degmm"
+        );
+        for run in &ds.runs {
+            let Some(m) = runs.get(&run.id) else { continue };
+            let g = |k: &str| m[k].as_f64();
+            println!(
+                "{:<22} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9}",
+                run.id,
+                fmt_opt(g("opening_delay_s"), 1e3, 2),
+                fmt_opt(g("opening_time_s"), 1e3, 2),
+                fmt_opt(g("closing_time_s"), 1e3, 2),
+                fmt_opt(g("seating_velocity_m_s"), 1.0, 3),
+                fmt_opt(g("max_lift_m"), 1e3, 3),
+                fmt_opt(g("angle_cross_section_deg_mm"), 1.0, 2),
+            );
+        }
+    }
+    for (run, pred) in ds.runs.iter().zip(&preds) {
+        if let Prediction::Static(_) = pred {
+            let ch = runmodel::model_channels(run.test)[0];
+            let sim = pred.channel(ch).unwrap_or(&[]);
+            let (lo, hi) = sim.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));
+            println!("{:<22} {} {} rows, {ch} from {lo:.4e} to {hi:.4e}", run.id, run.test, sim.len());
+        }
+    }
+    Ok(0)
+}
+
+pub fn effects() -> Result<i32> {
+    println!("Effect catalogue (MODEL.md section 4). Switch on with --effects name1,name2.\n");
+    for e in Effect::ALL {
+        let dom = match e.domain() {
+            Domain::Dynamic => "dynamic",
+            Domain::Static => "static",
+            Domain::Both => "dynamic+static",
+        };
+        println!("{:<20} [{dom}] {}", e.name(), e.summary());
+        for p in e.params() {
+            let null = match p.null {
+                Some(v) if v.is_infinite() => "inf".to_string(),
+                Some(v) => format!("{v}"),
+                None if p.symbol == "F_s" => "= F_t".to_string(),
+                None => "(shape only)".to_string(),
+            };
+            println!(
+                "    {:<6} [{}] null {null}, range {:e} .. {:e}",
+                p.symbol,
+                Params::unit(p.symbol).unwrap_or(""),
+                p.lower,
+                p.upper
+            );
+        }
+    }
+    Ok(0)
+}
+
+pub fn params() -> Result<i32> {
+    let d = Params::default();
+    println!("Parameter symbols (MODEL.md section 5), SI units, with the workbench defaults.\n");
+    for p in ehva_sim::SYMBOLS {
+        let v = d.get(p.symbol).unwrap_or(f64::NAN);
+        println!("{:<7} {:>14} {:<16} {}", p.symbol, format!("{v:e}"), p.unit, p.meaning());
+    }
+    Ok(0)
+}

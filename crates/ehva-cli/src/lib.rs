@@ -1,0 +1,146 @@
+//! The `ehva` command line: validate datasets, simulate the physics, fit, diagnose, report.
+//!
+//! Exit codes: 0 success, 1 a failed computation or a residual gate that did not pass,
+//! 2 bad input (a dataset, parameter file or option the workbench refuses). Errors name the
+//! file, row and column where the input has them; no panic or backtrace reaches the user.
+
+mod commands;
+pub mod outdir;
+pub mod paramfile;
+pub mod progress;
+
+use std::ffi::OsString;
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+const AFTER_HELP: &str = "\
+Datasets follow DATA.md (format ehva-dataset/1): a folder with dataset.toml and runs/<id>.csv.
+Parameters are MODEL.md section 5 symbols in SI units (`ehva params` lists them); effects are
+the catalogue names of MODEL.md section 4 (`ehva effects` lists them).
+
+Examples:
+  ehva validate datasets/bench-lift
+  ehva simulate datasets/seed000-fig7 --out out/fig7
+  ehva simulate datasets/bench-lift --params fitted.toml --effects sensor_lag --out out/sim";
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "ehva",
+    version,
+    about = "Workbench for electrohydraulic valve drives: simulate, fit, diagnose, report",
+    after_help = AFTER_HELP
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Check a dataset against DATA.md and print what it holds.
+    ///
+    /// Prints runs, tests, rows, columns, conditions, skipped rows and unit conversions.
+    /// Exits 2 with the file, row and column of the first problem.
+    Validate {
+        /// Dataset folder (or its dataset.toml).
+        dir: PathBuf,
+    },
+    /// Drive the physics with each run's inputs and conditions; write the simulated runs.
+    ///
+    /// The output folder is a dataset in the same layout (synthetic = true) with the input
+    /// columns and the simulated channels (lift traces: y_m, pA_Pa, x_m, i_A; static tests:
+    /// q_m3s or pl_Pa), plus metrics.json with per-run lift metrics under runs.<id>. Nothing is
+    /// written unless every run simulates.
+    Simulate(SimulateArgs),
+    /// List the effect catalogue (MODEL.md section 4): names, domain, parameters and nulls.
+    Effects,
+    /// List the parameter symbols (MODEL.md section 5) with units and defaults.
+    Params,
+}
+
+#[derive(Args, Debug)]
+pub struct ModelArgs {
+    /// Parameter file (flat TOML, `symbol = value`, SI); overrides defaults and [device].
+    #[arg(long, value_name = "P.toml")]
+    pub params: Option<PathBuf>,
+    /// Comma-separated effects to switch on (see `ehva effects`).
+    #[arg(long, value_name = "e1,e2", default_value = "")]
+    pub effects: String,
+    /// Servovalve model: `reduced` (MODEL.md 1.2) or `two-stage` (1.3).
+    #[arg(long, default_value = "reduced", value_parser = ["reduced", "two-stage"])]
+    pub servovalve: String,
+    /// Relative tolerance of the lift-trace integrator.
+    #[arg(long, default_value_t = ehva_sim::drive::SimOptions::default().rtol)]
+    pub rtol: f64,
+}
+
+#[derive(Args, Debug)]
+pub struct SimulateArgs {
+    /// Dataset folder whose runs drive the model.
+    pub dir: PathBuf,
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Output folder (created; an earlier ehva output there is replaced).
+    #[arg(long, value_name = "OUT")]
+    pub out: PathBuf,
+    /// Engine speed for the angle-cross-section metric, when runs do not give
+    /// `engine_speed_rpm`.
+    #[arg(long, value_name = "RPM")]
+    pub engine_speed_rpm: Option<f64>,
+}
+
+/// Bad input: exit code 2.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct InputError(pub String);
+
+/// Runs the CLI on `args` and returns the process exit code.
+pub fn main_with_args<I, T>(args: I) -> i32
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return code;
+        }
+    };
+    let result = match cli.command {
+        Command::Validate { dir } => commands::validate(&dir),
+        Command::Simulate(a) => commands::simulate(&a),
+        Command::Effects => commands::effects(),
+        Command::Params => commands::params(),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            exit_code(&e)
+        }
+    }
+}
+
+/// 2 when the error chain holds a bad-input error, else 1.
+fn exit_code(e: &anyhow::Error) -> i32 {
+    for cause in e.chain() {
+        if cause.is::<InputError>()
+            || cause.is::<ehva_data::DataError>()
+            || cause.is::<paramfile::ParamFileError>()
+            || cause.is::<ehva_sim::SimError>()
+                && !matches!(
+                    cause.downcast_ref::<ehva_sim::SimError>(),
+                    Some(ehva_sim::SimError::Integration { .. })
+                )
+        {
+            return 2;
+        }
+        if let Some(m) = cause.downcast_ref::<ehva_estimate::runmodel::ModelError>() {
+            return if m.is_bad_input() { 2 } else { 1 };
+        }
+    }
+    1
+}

@@ -1,0 +1,283 @@
+//! Profile likelihood: step one parameter away from the optimum (internal space), re-optimise
+//! all others (warm-started LM), until the profiled cost rises by the threshold.
+//!
+//! Grid: the first step is the parameter's (inflated) Wald standard error in internal units
+//! (or 0.1 of its typical scale when that is undefined). Each next step aims at the crossing
+//! predicted by a quadratic profile, `t * sqrt(threshold / dS) * 1.1`, limited to between half
+//! and twice the previous step and to 32 first steps. The crossing is bracketed, then refined by
+//! regula falsi on the signed root `sqrt(dS) - sqrt(threshold)` (linear in the parameter for a
+//! quadratic profile), stopping within 1 % of the threshold. A side ends at its bound
+//! (interval open there), at `max_steps` (open, flat), or where the re-optimisation fails.
+
+use crate::lm::{self, LmOptions};
+use crate::params::{ParamSpec, Space};
+use crate::problem::Residuals;
+use serde::Serialize;
+
+/// Profile options.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProfileOptions {
+    pub enabled: bool,
+    pub threshold: Threshold,
+    /// Grid steps per side before the side is declared open.
+    pub max_steps: usize,
+    /// Illinois regula-falsi iterations refining each crossing.
+    pub refine_iterations: usize,
+}
+
+impl Default for ProfileOptions {
+    fn default() -> Self {
+        ProfileOptions {
+            enabled: true,
+            threshold: Threshold::StudentT,
+            max_steps: 40,
+            refine_iterations: 20,
+        }
+    }
+}
+
+/// The 95 % cut-off of the profiled cost, in units of `kappa s^2`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Threshold {
+    /// `chi^2_1(0.95) = 3.841`: exact for known noise.
+    ChiSquare,
+    /// `t^2_{0.975}(nu) = F_{1,nu}(0.95)` with `nu = n_eff - rank`: accounts for estimating
+    /// `s^2` from few effective samples; tends to 3.841 for large `nu`.
+    StudentT,
+}
+
+/// How one side of a profile ended (external values).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "end", rename_all = "snake_case")]
+pub enum ProfileEnd {
+    /// The profiled cost crossed the threshold at `value`: a finite interval end.
+    Crossed { value: f64 },
+    /// The bound was reached with the cost still below the threshold: open.
+    Bound { value: f64, delta_cost: f64 },
+    /// Step limit reached below the threshold: open (flat profile).
+    NotReached { value: f64, delta_cost: f64 },
+    /// The re-optimisation could not be evaluated at `value`: open.
+    Failed { value: f64, reason: String },
+}
+
+impl ProfileEnd {
+    pub fn crossed(&self) -> Option<f64> {
+        match self {
+            ProfileEnd::Crossed { value } => Some(*value),
+            _ => None,
+        }
+    }
+}
+
+/// One profiled point: the parameter's external value and `S_profile - S_min`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ProfilePoint {
+    pub value: f64,
+    pub delta_cost: f64,
+    pub converged: bool,
+}
+
+/// The profile of one free parameter.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Profile {
+    pub lower: ProfileEnd,
+    pub upper: ProfileEnd,
+    /// Points sorted by value, the optimum included (`delta_cost = 0`).
+    pub points: Vec<ProfilePoint>,
+    /// Lowest `delta_cost` met: clearly negative means the optimum was not a minimum.
+    pub min_delta_cost: f64,
+    pub threshold: f64,
+}
+
+pub(crate) struct ProfileJob<'a> {
+    pub obj: &'a dyn Residuals,
+    pub space: &'a Space,
+    pub spec: &'a ParamSpec,
+    pub z_hat: &'a [f64],
+    pub cost_hat: f64,
+    pub threshold: f64,
+    pub lm: &'a LmOptions,
+    pub opts: &'a ProfileOptions,
+}
+
+impl ProfileJob<'_> {
+    /// Profile of coordinate `j` with first step `h0` (internal units).
+    pub fn run(&self, j: usize, h0: f64) -> (Profile, usize) {
+        let mut evals = 0;
+        let mut points = vec![ProfilePoint {
+            value: self.spec.to_external(self.z_hat[j]),
+            delta_cost: 0.0,
+            converged: true,
+        }];
+        let mut min_ds: f64 = 0.0;
+        let lower = self.side(j, -1.0, h0, &mut points, &mut min_ds, &mut evals);
+        let upper = self.side(j, 1.0, h0, &mut points, &mut min_ds, &mut evals);
+        points.sort_by(|a, b| a.value.total_cmp(&b.value));
+        (
+            Profile {
+                lower,
+                upper,
+                points,
+                min_delta_cost: min_ds,
+                threshold: self.threshold,
+            },
+            evals,
+        )
+    }
+
+    /// Re-optimise with coordinate `j` held at `zj`, warm-started from `from`.
+    fn point(
+        &self,
+        j: usize,
+        zj: f64,
+        from: &[f64],
+        evals: &mut usize,
+    ) -> Result<(Vec<f64>, f64, bool), String> {
+        let mut zs = from.to_vec();
+        zs[j] = zj;
+        let mut fixed = vec![false; zs.len()];
+        fixed[j] = true;
+        let out =
+            lm::minimize(self.obj, self.space, &zs, &fixed, self.lm).map_err(|e| e.to_string())?;
+        *evals += out.evaluations;
+        Ok((out.z, out.cost - self.cost_hat, out.status.converged()))
+    }
+
+    fn side(
+        &self,
+        j: usize,
+        dir: f64,
+        h0: f64,
+        points: &mut Vec<ProfilePoint>,
+        min_ds: &mut f64,
+        evals: &mut usize,
+    ) -> ProfileEnd {
+        let zh = self.z_hat[j];
+        let bound = if dir < 0.0 {
+            self.space.lo[j]
+        } else {
+            self.space.hi[j]
+        };
+        let room = (bound - zh) * dir;
+        let ext = |zj: f64| self.spec.to_external(zj);
+        if room <= 0.0 {
+            return ProfileEnd::Bound {
+                value: ext(zh),
+                delta_cost: 0.0,
+            };
+        }
+        let delta = self.threshold;
+        let (mut t_prev, mut ds_prev, mut z_prev) = (0.0, 0.0, self.z_hat.to_vec());
+        let mut h = h0;
+        for _ in 0..self.opts.max_steps {
+            let t = (t_prev + h).min(room);
+            let at_bound = t >= room;
+            let zj = if at_bound { bound } else { zh + dir * t };
+            let (z, ds, converged) = match self.point(j, zj, &z_prev, evals) {
+                Ok(p) => p,
+                Err(reason) => {
+                    return ProfileEnd::Failed {
+                        value: ext(zj),
+                        reason,
+                    }
+                }
+            };
+            points.push(ProfilePoint {
+                value: ext(zj),
+                delta_cost: ds,
+                converged,
+            });
+            *min_ds = min_ds.min(ds);
+            if ds >= delta {
+                let t_star = self.refine(
+                    j,
+                    dir,
+                    (t_prev, ds_prev, z_prev),
+                    (t, ds),
+                    points,
+                    min_ds,
+                    evals,
+                );
+                return ProfileEnd::Crossed {
+                    value: ext(zh + dir * t_star),
+                };
+            }
+            if at_bound {
+                return ProfileEnd::Bound {
+                    value: ext(bound),
+                    delta_cost: ds,
+                };
+            }
+            let guess = if ds > 0.0 {
+                t * (delta / ds).sqrt() * 1.1
+            } else {
+                f64::INFINITY
+            };
+            h = (guess - t).clamp(0.5 * h, 2.0 * h).min(32.0 * h0);
+            t_prev = t;
+            ds_prev = ds;
+            z_prev = z;
+        }
+        ProfileEnd::NotReached {
+            value: ext(zh + dir * t_prev),
+            delta_cost: ds_prev,
+        }
+    }
+
+    /// Crossing of `sqrt(dS) = sqrt(threshold)` between `a` (below) and `b` (above): Illinois
+    /// regula falsi (the retained end's value is halved when the same end is kept twice, so a
+    /// kinked profile, e.g. a partner reaching its bound, still converges), bisection when
+    /// the interpolate falls outside the bracket.
+    #[allow(clippy::too_many_arguments)]
+    fn refine(
+        &self,
+        j: usize,
+        dir: f64,
+        a: (f64, f64, Vec<f64>),
+        b: (f64, f64),
+        points: &mut Vec<ProfilePoint>,
+        min_ds: &mut f64,
+        evals: &mut usize,
+    ) -> f64 {
+        let root = self.threshold.sqrt();
+        let f = |ds: f64| ds.max(0.0).sqrt() - root;
+        let (mut ta, mut fa, mut za) = (a.0, f(a.1), a.2);
+        let (mut tb, mut fb) = (b.0, f(b.1));
+        let mut last_kept: Option<bool> = None; // Some(true): `a` moved last
+        for _ in 0..self.opts.refine_iterations {
+            let mut t = ta + (tb - ta) * (-fa) / (fb - fa);
+            if !(t > ta && t < tb) {
+                t = 0.5 * (ta + tb);
+            }
+            let zj = self.z_hat[j] + dir * t;
+            let Ok((z, ds, converged)) = self.point(j, zj, &za, evals) else {
+                break;
+            };
+            points.push(ProfilePoint {
+                value: self.spec.to_external(zj),
+                delta_cost: ds,
+                converged,
+            });
+            *min_ds = min_ds.min(ds);
+            let ft = f(ds);
+            if ft.abs() <= 0.005 * root {
+                return t;
+            }
+            if ft < 0.0 {
+                (ta, fa, za) = (t, ft, z);
+                if last_kept == Some(true) {
+                    fb *= 0.5;
+                }
+                last_kept = Some(true);
+            } else {
+                (tb, fb) = (t, ft);
+                if last_kept == Some(false) {
+                    fa *= 0.5;
+                }
+                last_kept = Some(false);
+            }
+        }
+        ta + (tb - ta) * (-fa) / (fb - fa)
+    }
+}

@@ -1,0 +1,266 @@
+//! The bridge between datasets (`ehva-data`) and the physics (`ehva-sim`): which parameters a
+//! run sees, how its columns drive the model, and which measured channels the model predicts.
+//!
+//! Parameter precedence, lowest first: the workbench defaults (`Params::default()`), the
+//! caller's base set (a `--params`/`--fix` file), the dataset's `[device]` table (known
+//! values), then per run: `spring_preload_N` (overrides `F_0`, MODEL.md section 5) and an
+//! optional `[run.params]` table (`symbol = value`, for datasets whose runs differ in a
+//! known parameter, e.g. the valve mass in `seed001-table2`).
+
+use std::collections::BTreeMap;
+
+use ehva_data::{Dataset, DeviceKind, InputKind, Run, TestKind};
+use ehva_sim::drive::{LiftOutput, LiftRun, SimOptions};
+use ehva_sim::statics::{self, StaticOutput, StaticRun, StaticTest, ValveKind};
+use ehva_sim::{EffectSet, Input, Params, ServovalveModel, SimError};
+
+/// Everything that defines a model apart from the data: parameters, switched-on effects, the
+/// servovalve level and the integrator settings.
+#[derive(Debug, Clone)]
+pub struct Model {
+    pub params: Params,
+    pub effects: EffectSet,
+    pub servovalve: ServovalveModel,
+    pub sim: SimOptions,
+}
+
+impl Model {
+    pub fn new(params: Params, effects: EffectSet) -> Self {
+        Model { params, effects, servovalve: ServovalveModel::Reduced, sim: SimOptions::default() }
+    }
+}
+
+/// A run the model cannot be driven by, or a simulation that failed, naming the run.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("run `{run}`: {source}")]
+    Sim { run: String, source: SimError },
+    #[error("run `{run}`: {message}")]
+    Run { run: String, message: String },
+    #[error("dataset `{dataset}`, [device] `{symbol}`: {source}")]
+    Device { dataset: String, symbol: String, source: SimError },
+}
+
+impl ModelError {
+    /// Whether the fault lies in the user's data or parameters (CLI exit code 2) rather than
+    /// in a failed computation.
+    pub fn is_bad_input(&self) -> bool {
+        match self {
+            ModelError::Sim { source, .. } => !matches!(source, SimError::Integration { .. }),
+            _ => true,
+        }
+    }
+}
+
+/// `base` with the dataset's `[device]` parameters applied. Unknown symbols are refused.
+pub fn device_params(ds: &Dataset, base: &Params) -> Result<Params, ModelError> {
+    let mut p = base.clone();
+    for (symbol, value) in &ds.device.params {
+        p.set(symbol, *value).map_err(|source| ModelError::Device {
+            dataset: ds.meta.name.clone(),
+            symbol: symbol.clone(),
+            source,
+        })?;
+    }
+    Ok(p)
+}
+
+/// The per-run overrides of `[run.params]` (symbol = number), checked.
+pub fn run_overrides(run: &Run) -> Result<BTreeMap<String, f64>, ModelError> {
+    let mut out = BTreeMap::new();
+    let Some(v) = run.extra.get("params") else { return Ok(out) };
+    let bad = |message: String| ModelError::Run { run: run.id.clone(), message };
+    let table = v
+        .as_table()
+        .ok_or_else(|| bad("`params` must be a table of `symbol = value`".into()))?;
+    for (k, v) in table {
+        let x = v
+            .as_float()
+            .or_else(|| v.as_integer().map(|i| i as f64))
+            .ok_or_else(|| bad(format!("[run.params] `{k}` is not a number")))?;
+        if !Params::is_symbol(k) {
+            return Err(bad(format!("[run.params] `{k}` is not a MODEL.md section 5 symbol")));
+        }
+        out.insert(k.clone(), x);
+    }
+    Ok(out)
+}
+
+/// The parameters run `run` sees: `p` with `spring_preload_N` and `[run.params]` applied.
+pub fn run_params(p: &Params, run: &Run) -> Result<Params, ModelError> {
+    let mut q = p.clone();
+    if let Some(f0) = run.spring_preload_n() {
+        q.F_0 = f0;
+    }
+    for (k, v) in run_overrides(run)? {
+        q.set(&k, v).map_err(|source| ModelError::Sim { run: run.id.clone(), source })?;
+    }
+    Ok(q)
+}
+
+/// A simulated run.
+#[derive(Debug, Clone)]
+pub enum Prediction {
+    Lift(LiftOutput),
+    Static(StaticOutput),
+}
+
+impl Prediction {
+    /// The simulated values of a measured channel (`y_m`, `pA_Pa`, `q_m3s`, `pl_Pa`, `x_m`,
+    /// `i_A`), one per row of the run.
+    pub fn channel(&self, name: &str) -> Option<&[f64]> {
+        match self {
+            Prediction::Lift(o) => match name {
+                "y_m" => Some(&o.y_m),
+                "pA_Pa" => Some(&o.pa_pa),
+                "x_m" => Some(&o.x_m),
+                "i_A" => Some(&o.i_a),
+                _ => None,
+            },
+            Prediction::Static(o) => match name {
+                "q_m3s" => o.q_m3s.as_deref(),
+                "pl_Pa" => o.pl_pa.as_deref(),
+                _ => None,
+            },
+        }
+    }
+}
+
+/// Channels the model predicts for a test, in the order they are written.
+pub fn model_channels(test: TestKind) -> &'static [&'static str] {
+    match test {
+        TestKind::LiftTrace => &["y_m", "pA_Pa", "x_m", "i_A"],
+        TestKind::BlockedLoadPressure => &["pl_Pa"],
+        _ => &["q_m3s"],
+    }
+}
+
+/// Channels that are both measured in `run` and predicted by the model: what a fit compares.
+/// For lift traces `x_m` and `i_A` count only when measured and not the driving input.
+pub fn fitted_channels(run: &Run) -> Vec<&'static str> {
+    let input = run.input().map(|(k, _)| k.column());
+    model_channels(run.test)
+        .iter()
+        .copied()
+        .filter(|c| Some(*c) != input)
+        .filter(|c| run.table.get(c).is_some_and(|v| v.iter().any(|x| x.is_finite())))
+        .collect()
+}
+
+fn valve_kind(kind: DeviceKind) -> Option<ValveKind> {
+    match kind {
+        DeviceKind::ServovalveThreeWay => Some(ValveKind::ThreeWay),
+        DeviceKind::ServovalveFourWay => Some(ValveKind::FourWay),
+        DeviceKind::ValveDrive => None,
+    }
+}
+
+/// Simulates one run of a dataset of device kind `kind`. `p` are the run's parameters
+/// ([`run_params`]).
+pub fn predict(model: &Model, p: &Params, kind: DeviceKind, run: &Run) -> Result<Prediction, ModelError> {
+    let bad = |message: String| ModelError::Run { run: run.id.clone(), message };
+    let sim_err = |source: SimError| ModelError::Sim { run: run.id.clone(), source };
+    let supply = run.supply_pressure_pa().unwrap_or(0.0);
+    let tank = run.tank_pressure_pa().unwrap_or(0.0);
+    if run.test == TestKind::LiftTrace {
+        let t_s = run.t_s().ok_or_else(|| bad("a lift trace needs a `t_s` column".into()))?;
+        let (ik, u) = run.input().ok_or_else(|| bad("no input column (`u_V` or `i_A`)".into()))?;
+        let input = match ik {
+            InputKind::Voltage => Input::Voltage(u),
+            InputKind::Current => Input::Current(u),
+        };
+        // MODEL.md 3.2 initial state: p_A from the run's first pA_Pa sample where it has one.
+        let pa0 = run
+            .table
+            .get("pA_Pa")
+            .and_then(|v| v.iter().copied().find(|x| x.is_finite()))
+            .unwrap_or(0.0);
+        let pcyl: Option<Vec<f64>> = run
+            .table
+            .get("pcyl_Pa")
+            .map(|v| v.iter().map(|x| if x.is_finite() { *x } else { 0.0 }).collect());
+        let lr = LiftRun {
+            t_s,
+            input,
+            supply_pressure_pa: supply,
+            tank_pressure_pa: tank,
+            spring_preload_n: run.spring_preload_n(),
+            pcyl_pa: pcyl.as_deref(),
+            pa0_pa: pa0,
+        };
+        let mut opts = model.sim.clone();
+        opts.servovalve = model.servovalve;
+        let out = ehva_sim::drive::simulate_lift(p, model.effects, &lr, &opts).map_err(sim_err)?;
+        return Ok(Prediction::Lift(out));
+    }
+    let valve = valve_kind(kind).ok_or_else(|| bad(format!("test `{}` needs a servovalve", run.test)))?;
+    let test = match run.test {
+        TestKind::NoLoadFlow => StaticTest::NoLoadFlow {
+            edge: match valve {
+                ValveKind::ThreeWay => Some(match run.edge {
+                    Some(ehva_data::Edge3::PA) => statics::Edge3::PA,
+                    Some(ehva_data::Edge3::AT) => statics::Edge3::AT,
+                    None => return Err(bad("a 3-way no_load_flow run needs `edge`".into())),
+                }),
+                ValveKind::FourWay => None,
+            },
+        },
+        TestKind::BlockedLoadPressure => StaticTest::BlockedLoadPressure,
+        TestKind::InternalLeakage => StaticTest::InternalLeakage,
+        TestKind::PressureFlow => StaticTest::PressureFlow,
+        TestKind::LiftTrace => unreachable!("handled above"),
+    };
+    let fixed;
+    let input = if run.test == TestKind::PressureFlow {
+        let (ik, v) = run
+            .fixed_input()
+            .ok_or_else(|| bad("a pressure_flow run needs `input_A` or `input_V`".into()))?;
+        fixed = [v];
+        match ik {
+            InputKind::Voltage => Input::Voltage(&fixed),
+            InputKind::Current => Input::Current(&fixed),
+        }
+    } else {
+        let (ik, u) = run.input().ok_or_else(|| bad("no input column (`u_V` or `i_A`)".into()))?;
+        match ik {
+            InputKind::Voltage => Input::Voltage(u),
+            InputKind::Current => Input::Current(u),
+        }
+    };
+    let sr = StaticRun {
+        valve,
+        test,
+        supply_pressure_pa: supply,
+        tank_pressure_pa: tank,
+        input,
+        dp_pa: run.table.get("dp_Pa"),
+        t_s: run.t_s(),
+    };
+    let out = statics::simulate_static(p, model.servovalve, model.effects, &sr).map_err(sim_err)?;
+    Ok(Prediction::Static(out))
+}
+
+/// Simulates every run of `ds` in parallel, in run order. `model.params` are the resolved
+/// parameters of the dataset (defaults, `[device]`, files: see [`device_params`]); the per-run
+/// overrides are applied here. `tick` is called once per finished run (progress).
+pub fn predict_dataset_with(
+    model: &Model,
+    ds: &Dataset,
+    tick: &(dyn Fn() + Sync),
+) -> Result<Vec<Prediction>, ModelError> {
+    use rayon::prelude::*;
+    ds.runs
+        .par_iter()
+        .map(|run| {
+            let rp = run_params(&model.params, run)?;
+            let r = predict(model, &rp, ds.device.kind, run);
+            tick();
+            r
+        })
+        .collect()
+}
+
+/// [`predict_dataset_with`] without progress.
+pub fn predict_dataset(model: &Model, ds: &Dataset) -> Result<Vec<Prediction>, ModelError> {
+    predict_dataset_with(model, ds, &|| {})
+}

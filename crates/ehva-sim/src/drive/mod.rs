@@ -1,0 +1,425 @@
+//! The hybrid single-acting valve drive (MODEL.md 3) with the servovalve of 1.1-1.3 and every
+//! dynamic effect of 4.1: [`simulate_lift`] turns a run (times, input, supply) into a lift
+//! trace.
+//!
+//! # Model
+//! States: coil current `i` (voltage input only), spool `x, x'` (reduced, 1.2) or armature and
+//! spool `phi, phi', x, x'` (two-stage, 1.3), chamber pressure `p_A`, valve `y, y'`; plus,
+//! only when the effect is on and off its null, `p_Sv` (supply_dynamics), `p_V`
+//! (line_dynamics), measured lift `y_m` (sensor_lag), spring node `y_sp, y_sp'`
+//! (spring_surge). At most 13 states: a fixed-size stack vector.
+//!
+//! Modes (3.2): `seated`, `together`, `at_stop`, `separated`, with explicit release
+//! conditions and located events; resets at events are the model's impacts (seat and piston
+//! stop plastic; rejoin `y' <- m_v y'/m`). There is no hard stop with restitution anywhere, so
+//! nothing chatters; the event count is bounded by [`MAX_EVENTS`] as a guard. With
+//! `seat_compliance` the `seated` mode is replaced by a one-sided spring-damper below `y = 0`.
+//!
+//! # Readings of MODEL.md (also in docs/READINGS.md, "## drive")
+//! - Two-stage armature drive uses `k_i (i - i_0)` (the null bias of 1.2, as
+//!   `servovalve::steady_spool` does); the Coulomb term of the spool is regularised like the
+//!   valve's, `F_ts tanh(x'/v_e)`. `spool_flow_force` does not apply to the two-stage model
+//!   (its flow-force stiffness is intrinsic): `EffectNotApplicable`.
+//! - The flow-force drop `dp_v` is taken at the valve ports (`p_Sv`, `p_V`) and clamped at 0,
+//!   as in `steady_spool`.
+//! - `p_min` is a non-chattering state constraint: an outflow is faded out linearly over the
+//!   last 1 kPa above the floor (numerics, like `p_num`); with `line_dynamics` the same floor
+//!   holds `p_V`.
+//! - `line_dynamics` uses the plain `E` in the line (as written), the chamber `E_eff`.
+//! - `seat_compliance`: the chamber sees `y_p = max(y, 0)` and, consistently, `y_p' = y'` only
+//!   for `y > 0`; the sensor zero `y_rest` is the closed rest position with `p_A = 0` and no
+//!   gas force, `(m g - F_0)/(k + k_st)`; the run starts at rest at its own initial `p_A`.
+//!   Every loss and every gain of seat contact is an event (`Seating`, `Opening`), so the
+//!   bounces are listed.
+//! - `spring_surge` does not change `m_v` (which already holds one third of the spring): a
+//!   user modelling the spring mass as the node should reduce `m_v` accordingly.
+//! - A rejoin slower than `v_rest` after the impact ends at the stop (`at_stop`) rather than
+//!   in `together`, the same rule the piston stop uses.
+//! - The output `x_m` is the opening the edges see, `x_e = clamp(x)`.
+
+mod events;
+mod model;
+#[cfg(test)]
+mod tests;
+
+pub use crate::integrate::SolverStats;
+
+use crate::effects::EffectSet;
+use crate::integrate::{Rodas4, StepError, Tolerance, NMAX};
+use crate::params::Params;
+use crate::{Input, ServovalveModel, SimError};
+use model::{breakpoints, Drive, InMode, Regime};
+
+/// Guard against runaway switching (a sensible lift has a few dozen events).
+pub const MAX_EVENTS: usize = 10_000;
+/// First step after an event [s].
+const H_AFTER_EVENT_S: f64 = 1e-6;
+/// First step after a sharp input corner [s].
+const H_AFTER_CORNER_S: f64 = 1e-5;
+
+/// Guard against an integration that stalls.
+pub const MAX_STEPS: usize = 2_000_000;
+
+/// One lift run: output times (the run's rows), the input sampled at them, and conditions.
+#[derive(Debug, Clone, Copy)]
+pub struct LiftRun<'a> {
+    /// Output times [s], strictly increasing; the simulation spans `t_s[0]..=t_s[last]`.
+    pub t_s: &'a [f64],
+    /// Input at `t_s`, linearly interpolated between rows.
+    pub input: Input<'a>,
+    pub supply_pressure_pa: f64,
+    pub tank_pressure_pa: f64,
+    /// Overrides `F_0` (the run's `spring_preload_N`).
+    pub spring_preload_n: Option<f64>,
+    /// Cylinder gas pressure at `t_s` (gas force `A_z p_cyl`); `None` = 0 (the stand).
+    pub pcyl_pa: Option<&'a [f64]>,
+    /// Initial `p_A` (the run's first `pA_Pa` sample, else 0).
+    pub pa0_pa: f64,
+}
+
+/// Solver settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimOptions {
+    /// Relative tolerance of the local error.
+    pub rtol: f64,
+    /// Absolute tolerances are `atol_scale * rtol * scale` with the physical scale of each
+    /// state: 1 mm (lifts), 1 m/s (valve speeds), 1 MPa (pressures), 10 mA (current),
+    /// 0.1 mm and 0.1 m/s (spool), 1 mrad and 1 rad/s (armature).
+    pub atol_scale: f64,
+    pub servovalve: ServovalveModel,
+    /// Largest integration step [s].
+    pub max_step_s: f64,
+}
+
+impl Default for SimOptions {
+    /// `rtol = 1e-5` (absolute: 10 nm, 10 um/s, 10 Pa, 0.1 uA): the lift of a 60 ms trace is
+    /// then within about 0.01 um RMS of a 1e-9 reference, and halving the tolerance moves it by
+    /// far less than the 0.5 um the tests allow; `max_step_s = 0.5 ms`.
+    fn default() -> Self {
+        SimOptions {
+            rtol: 1e-5,
+            atol_scale: 1.0,
+            servovalve: ServovalveModel::Reduced,
+            max_step_s: 5e-4,
+        }
+    }
+}
+
+/// The four modes of MODEL.md 3.2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Mode {
+    /// `y = 0, y' = 0` (rigid seat only).
+    Seated,
+    /// `0 < y < y_pmax`, piston on the stem.
+    Together,
+    /// `y = y_pmax, y' = 0`, piston on its stop.
+    AtStop,
+    /// `y > y_pmax`, piston on its stop, valve alone.
+    Separated,
+}
+
+impl Mode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Seated => "seated",
+            Mode::Together => "together",
+            Mode::AtStop => "at_stop",
+            Mode::Separated => "separated",
+        }
+    }
+}
+
+/// What happened at an event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum EventKind {
+    /// The valve leaves the seat (`seated -> together`, or seat contact lost).
+    Opening,
+    /// The piston reaches its stop (`together -> at_stop` or `separated`).
+    PistonStop,
+    /// The valve goes on alone past the stop.
+    Separation,
+    /// The valve returns onto the resting piston (plastic impact).
+    Rejoin,
+    /// Valve and piston leave the stop together (`at_stop -> together`).
+    StopRelease,
+    /// The valve reaches the seat (`together -> seated`, or seat contact made).
+    Seating,
+}
+
+/// A located event; `velocity_m_s` is the valve velocity just before it (positive = opening).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Event {
+    pub t_s: f64,
+    pub kind: EventKind,
+    pub velocity_m_s: f64,
+}
+
+/// A simulated lift trace at the run's rows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LiftOutput {
+    pub t_s: Vec<f64>,
+    /// Measured lift: through `sensor_lag`, zeroed at `y_rest` (seat_compliance).
+    pub y_m: Vec<f64>,
+    /// True valve position `y`.
+    pub y_true_m: Vec<f64>,
+    pub v_m_s: Vec<f64>,
+    pub pa_pa: Vec<f64>,
+    /// Coil current (the state, or the given current input).
+    pub i_a: Vec<f64>,
+    /// Spool opening seen by the edges, `x_e`.
+    pub x_m: Vec<f64>,
+    pub mode: Vec<Mode>,
+    pub events: Vec<Event>,
+    pub stats: SolverStats,
+    /// Sensor zero: closed rest position (0 for a rigid seat).
+    pub y_rest_m: f64,
+}
+
+impl LiftOutput {
+    /// The first event of `kind`.
+    pub fn first_event(&self, kind: EventKind) -> Option<&Event> {
+        self.events.iter().find(|e| e.kind == kind)
+    }
+}
+
+fn validate(run: &LiftRun, opts: &SimOptions) -> Result<(), SimError> {
+    let t = run.t_s;
+    if t.len() < 2 {
+        return Err(SimError::InvalidInput(format!(
+            "a lift run needs at least 2 rows, got {}",
+            t.len()
+        )));
+    }
+    for (k, w) in t.windows(2).enumerate() {
+        if !w[0].is_finite() || !w[1].is_finite() || w[1] <= w[0] {
+            return Err(SimError::InvalidInput(format!(
+                "t_s must be finite and strictly increasing (row {})",
+                k + 1
+            )));
+        }
+    }
+    let check = |name: &str, v: &[f64]| -> Result<(), SimError> {
+        if v.len() != t.len() {
+            return Err(SimError::InvalidInput(format!(
+                "{name} has {} rows, t_s has {}",
+                v.len(),
+                t.len()
+            )));
+        }
+        if let Some(k) = v.iter().position(|x| !x.is_finite()) {
+            return Err(SimError::InvalidInput(format!(
+                "{name} is not finite at row {k}"
+            )));
+        }
+        Ok(())
+    };
+    check(
+        match run.input {
+            Input::Voltage(_) => "u_V",
+            Input::Current(_) => "i_A",
+        },
+        run.input.samples(),
+    )?;
+    if let Some(pc) = run.pcyl_pa {
+        check("pcyl_Pa", pc)?;
+    }
+    for (name, v) in [
+        ("supply_pressure_Pa", run.supply_pressure_pa),
+        ("tank_pressure_Pa", run.tank_pressure_pa),
+        ("pA0_Pa", run.pa0_pa),
+    ] {
+        if !v.is_finite() {
+            return Err(SimError::InvalidInput(format!(
+                "{name} = {v} is not finite"
+            )));
+        }
+    }
+    let ok = opts.rtol > 0.0 && opts.rtol < 1.0 && opts.atol_scale > 0.0 && opts.max_step_s > 0.0;
+    if !ok {
+        return Err(SimError::InvalidInput(format!(
+            "solver options need 0 < rtol < 1, atol_scale > 0, max_step_s > 0 (got {opts:?})"
+        )));
+    }
+    if !opts.atol_scale.is_finite() || !opts.max_step_s.is_finite() {
+        return Err(SimError::InvalidInput(format!(
+            "solver options must be finite (got {opts:?})"
+        )));
+    }
+    Ok(())
+}
+
+/// Simulates one lift run (MODEL.md 3 with the effects of 4.1; static-only effects are
+/// refused with [`SimError::EffectNotApplicable`]).
+pub fn simulate_lift(
+    p: &Params,
+    effects: EffectSet,
+    run: &LiftRun,
+    opts: &SimOptions,
+) -> Result<LiftOutput, SimError> {
+    validate(run, opts)?;
+    let drive = Drive::new(p, effects, run, opts)?;
+    let s0 = drive.initial_state(p, run.t_s[0]);
+    let mode = if drive.rigid_seat() {
+        Mode::Seated
+    } else {
+        Mode::Together
+    };
+    integrate_run(&drive, run, opts, s0, mode)
+}
+
+/// Integrates from a given state and mode (tests start free oscillations this way).
+pub(crate) fn integrate_run(
+    drive: &Drive,
+    run: &LiftRun,
+    opts: &SimOptions,
+    mut s: crate::integrate::Vector,
+    mode: Mode,
+) -> Result<LiftOutput, SimError> {
+    let t_s = run.t_s;
+    let n_out = t_s.len();
+    let (t_start, t_end) = (t_s[0], t_s[n_out - 1]);
+    let mut regime = Regime {
+        mode,
+        contact: drive.contact_of(&s),
+    };
+    if mode != Mode::Together {
+        regime.contact = model::Contact::Free;
+    }
+
+    // Stop at sharp corners of the input and of p_cyl.
+    let mut bps = breakpoints(t_s, run.input.samples());
+    if let Some(pc) = run.pcyl_pa {
+        bps.extend(breakpoints(t_s, pc));
+        bps.sort_by(f64::total_cmp);
+        bps.dedup();
+    }
+
+    let mut out = LiftOutput {
+        t_s: t_s.to_vec(),
+        y_m: Vec::with_capacity(n_out),
+        y_true_m: Vec::with_capacity(n_out),
+        v_m_s: Vec::with_capacity(n_out),
+        pa_pa: Vec::with_capacity(n_out),
+        i_a: Vec::with_capacity(n_out),
+        x_m: Vec::with_capacity(n_out),
+        mode: Vec::with_capacity(n_out),
+        events: Vec::new(),
+        stats: SolverStats::default(),
+        y_rest_m: drive.y_rest,
+    };
+    let lay = drive.lay;
+    let record = |out: &mut LiftOutput, t: f64, st: &crate::integrate::Vector, mode: Mode| {
+        out.y_m.push(drive.measured_lift(st));
+        out.y_true_m.push(st[lay.y]);
+        out.v_m_s.push(st[lay.v]);
+        out.pa_pa.push(st[lay.pa]);
+        out.i_a.push(drive.current(t, st));
+        out.x_m.push(drive.x_e(st));
+        out.mode.push(mode);
+    };
+
+    regime = events::entry(drive, regime, t_start, &mut s, &mut out.events);
+    record(&mut out, t_start, &s, regime.mode);
+    let mut next_out = 1;
+
+    let mut atol = [0.0; NMAX];
+    for (k, a) in atol.iter_mut().enumerate().take(lay.n) {
+        *a = opts.atol_scale * opts.rtol * drive.scale(k);
+    }
+    let tol = Tolerance {
+        rtol: opts.rtol,
+        atol,
+        h_max: opts.max_step_s,
+        h_min: 1e-14 * (1.0 + t_end.abs()),
+    };
+    let mut stepper = Rodas4::new(1e-6_f64.min(opts.max_step_s));
+    let mut t = t_start;
+    let mut bp = 0;
+    let mut fired = None;
+    let mut same_time_events = 0usize;
+    let mut buf = [0.0; NMAX];
+
+    while t < t_end {
+        if stepper.stats.steps >= MAX_STEPS {
+            return Err(SimError::Integration {
+                t_s: t,
+                reason: format!("more than {MAX_STEPS} steps"),
+            });
+        }
+        while bp < bps.len() && bps[bp] <= t {
+            bp += 1;
+        }
+        let t_limit = if bp < bps.len() {
+            bps[bp].min(t_end)
+        } else {
+            t_end
+        };
+        let sys = InMode { drive, regime };
+        let mode = regime.mode;
+        let step = stepper
+            .step(&sys, t, &s, t_limit, &tol)
+            .map_err(|e| match e {
+                StepError::StepTooSmall { t, h } => SimError::Integration {
+                    t_s: t,
+                    reason: format!("step size {h:e} s below the minimum (mode {})", mode.name()),
+                },
+                StepError::NonFinite { t } => SimError::Integration {
+                    t_s: t,
+                    reason: format!("non-finite right-hand side (mode {})", mode.name()),
+                },
+            })?;
+        if step.t1 == t_limit && t_limit < t_end {
+            // at an input corner: the next step starts on a new slope
+            stepper.h = stepper.h.min(H_AFTER_CORNER_S);
+        }
+        let hit = events::detect(drive, regime, &step, fired);
+        let t_seg = hit.map_or(step.t1, |(_, te)| te);
+        while next_out < n_out && t_s[next_out] <= t_seg {
+            let to = t_s[next_out];
+            step.eval(to, &mut buf);
+            events::pin(drive, mode, &mut buf);
+            record(&mut out, to, &buf, mode);
+            next_out += 1;
+        }
+        match hit {
+            None => {
+                s = step.y1;
+                t = step.t1;
+                fired = None;
+                same_time_events = 0;
+            }
+            Some((tr, te)) => {
+                step.eval(te, &mut s);
+                same_time_events = if te == t { same_time_events + 1 } else { 0 };
+                t = te;
+                regime = events::apply(drive, tr, te, &mut s, &mut out.events);
+                fired = Some(tr);
+                // An impact or mode change excites the stiff pressure dynamics: restart small
+                // (the controller grows the step 6x per step) rather than be rejected repeatedly.
+                stepper.restart();
+                stepper.h = stepper.h.min(H_AFTER_EVENT_S);
+                if out.events.len() > MAX_EVENTS || same_time_events > 20 {
+                    return Err(SimError::Integration {
+                        t_s: t,
+                        reason: format!(
+                            "mode switching does not settle ({} events)",
+                            out.events.len()
+                        ),
+                    });
+                }
+            }
+        }
+        events::pin(drive, regime.mode, &mut s);
+        // Projection onto the vapour floor (the band keeps p above it up to rounding).
+        if s[lay.pa] < drive.p_min {
+            s[lay.pa] = drive.p_min;
+        }
+    }
+    // Rows beyond the last step can only be the end time itself (already recorded) .
+    while next_out < n_out {
+        record(&mut out, t_s[next_out], &s, regime.mode);
+        next_out += 1;
+    }
+    out.stats = stepper.stats;
+    Ok(out)
+}

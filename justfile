@@ -1,0 +1,25 @@
+# Convenience recipes; the README's commands do not need `just`.
+
+default: test
+
+# The quick-start main job on bundled data.
+quickstart:
+    cargo run --release -- simulate datasets/seed000-fig7 --out out/seed000-fig7
+
+# Every test (what CI runs).
+test:
+    cargo test --workspace
+
+# Formatting and lints, as CI expects them.
+lint:
+    cargo fmt --all --check
+    cargo clippy --workspace --all-targets -- -D warnings
+
+# Validate every bundled dataset.
+validate:
+    for d in datasets/*/; do cargo run --release -q -- validate "$d" || exit 1; done
+
+# Release benchmarks (figures go in BENCHMARKS.md).
+bench:
+    cargo bench -p ehva-sim
+    cargo bench -p ehva-estimate

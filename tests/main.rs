@@ -1,0 +1,3 @@
+//! Integration tests: one binary, modules per capability.
+mod common;
+mod cli;
