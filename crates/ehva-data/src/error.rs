@@ -236,9 +236,7 @@ impl DataError {
             | NotANumber { row, .. }
             | NonFinite { row, .. }
             | ConversionOverflow { row, .. }
-            | NotIncreasing { row, .. } => {
-                Some(*row)
-            }
+            | NotIncreasing { row, .. } => Some(*row),
             Csv { row, .. } => *row,
             _ => None,
         }

@@ -36,11 +36,18 @@ struct Base {
 }
 
 fn collect(dir: &Path, rel: &str, out: &mut Vec<(String, Vec<u8>)>, keep_lines: usize) {
-    let mut entries: Vec<_> = std::fs::read_dir(dir.join(rel)).unwrap().map(|e| e.unwrap()).collect();
+    let mut entries: Vec<_> = std::fs::read_dir(dir.join(rel))
+        .unwrap()
+        .map(|e| e.unwrap())
+        .collect();
     entries.sort_by_key(|e| e.file_name());
     for e in entries {
         let name = e.file_name().to_string_lossy().into_owned();
-        let r = if rel.is_empty() { name.clone() } else { format!("{rel}/{name}") };
+        let r = if rel.is_empty() {
+            name.clone()
+        } else {
+            format!("{rel}/{name}")
+        };
         if e.file_type().unwrap().is_dir() {
             collect(dir, &r, out, keep_lines);
             continue;
@@ -94,18 +101,63 @@ const NASTY: &[&str] = &[
 ];
 
 const NUMBERS: &[&str] = &[
-    "1e999", "-1e999", "1e308", "-1e308", "1e-320", "NaN", "nan", "inf", "-inf", "+inf", "infinity", "-0", "0x10",
-    "1_000", "+5", "", " ", "1e", ".", "-", "9999999999999999999999", "1.7976931348623157e309", "0.0.0", "1,5",
+    "1e999",
+    "-1e999",
+    "1e308",
+    "-1e308",
+    "1e-320",
+    "NaN",
+    "nan",
+    "inf",
+    "-inf",
+    "+inf",
+    "infinity",
+    "-0",
+    "0x10",
+    "1_000",
+    "+5",
+    "",
+    " ",
+    "1e",
+    ".",
+    "-",
+    "9999999999999999999999",
+    "1.7976931348623157e309",
+    "0.0.0",
+    "1,5",
     "٣",
 ];
 
 const HEADERS: &[&str] = &[
-    "t_s", "t_ms", "u_V", "i_A", "i_mA", "q_m3s", "q_lpm", "q_gpm", "dp_bar", "pl_psi", "y_m", "y_mm", "sample",
-    "x_um", "q_cfm", "T_C", "", "_s", "s_", "a_b_c_Pa", "pA_MPa", "y_m", "\"quoted\"",
+    "t_s",
+    "t_ms",
+    "u_V",
+    "i_A",
+    "i_mA",
+    "q_m3s",
+    "q_lpm",
+    "q_gpm",
+    "dp_bar",
+    "pl_psi",
+    "y_m",
+    "y_mm",
+    "sample",
+    "x_um",
+    "q_cfm",
+    "T_C",
+    "",
+    "_s",
+    "s_",
+    "a_b_c_Pa",
+    "pA_MPa",
+    "y_m",
+    "\"quoted\"",
 ];
 
 fn lines(b: &[u8]) -> Vec<Vec<u8>> {
-    b.split_inclusive(|&c| c == b'\n').map(|l| l.to_vec()).collect()
+    b.split_inclusive(|&c| c == b'\n')
+        .map(|l| l.to_vec())
+        .collect()
 }
 
 /// Byte offsets of runs of number-like characters.
@@ -241,8 +293,14 @@ fn check_load(dir: &Path, case: &str) -> Option<crate::Dataset> {
 fn check_error(e: &DataError, dir: &Path, case: &str) {
     let m = e.to_string();
     let p = e.path();
-    assert!(p.starts_with(dir) && p != dir, "{case}: error names no file of the dataset: {m}");
-    assert!(m.starts_with(&p.display().to_string()), "{case}: message does not start with the file: {m}");
+    assert!(
+        p.starts_with(dir) && p != dir,
+        "{case}: error names no file of the dataset: {m}"
+    );
+    assert!(
+        m.starts_with(&p.display().to_string()),
+        "{case}: message does not start with the file: {m}"
+    );
 }
 
 fn materialise(dir: &Path, files: &[(String, Vec<u8>)]) {
@@ -263,10 +321,16 @@ fn seeded_mutations_never_panic() {
         base_of(full.path(), 100),
     ];
     let work = TempDir::new("fuzz");
-    let dirs: Vec<PathBuf> = (0..bases.len()).map(|i| work.path().join(format!("d{i}"))).collect();
+    let dirs: Vec<PathBuf> = (0..bases.len())
+        .map(|i| work.path().join(format!("d{i}")))
+        .collect();
     for (d, b) in dirs.iter().zip(&bases) {
         materialise(d, &b.files);
-        assert!(load(d).is_ok(), "the unmutated base {} must load", d.display());
+        assert!(
+            load(d).is_ok(),
+            "the unmutated base {} must load",
+            d.display()
+        );
     }
     let out = work.path().join("out");
     let mut rng = SplitMix64(0x5EED_DA7A);
@@ -276,8 +340,16 @@ fn seeded_mutations_never_panic() {
         let bi = rng.below(bases.len());
         let (base, dir) = (&bases[bi], &dirs[bi]);
         // dataset.toml a third of the time, else one of the CSVs
-        let toml_i = base.files.iter().position(|(r, _)| r == "dataset.toml").unwrap();
-        let fi = if rng.below(3) == 0 { toml_i } else { rng.below(base.files.len()) };
+        let toml_i = base
+            .files
+            .iter()
+            .position(|(r, _)| r == "dataset.toml")
+            .unwrap();
+        let fi = if rng.below(3) == 0 {
+            toml_i
+        } else {
+            rng.below(base.files.len())
+        };
         let (rel, orig) = &base.files[fi];
         let mut data = orig.clone();
         let n = 1 + if rng.below(4) == 0 { rng.below(4) } else { 0 };
@@ -297,7 +369,8 @@ fn seeded_mutations_never_panic() {
             let w = catch_unwind(AssertUnwindSafe(|| write(&ds, &out)));
             match w.unwrap_or_else(|_| panic!("write panicked on {label}")) {
                 Ok(()) => {
-                    let back = check_load(&out, &label).unwrap_or_else(|| panic!("{label}: written copy does not load"));
+                    let back = check_load(&out, &label)
+                        .unwrap_or_else(|| panic!("{label}: written copy does not load"));
                     assert!(back == ds, "{label}: written copy differs");
                 }
                 Err(e) => panic!("{label}: a loaded dataset cannot be written: {e}"),
@@ -319,18 +392,58 @@ fn regression_nan_inside_a_kept_table() {
     let toml = "format = \"ehva-dataset/1\"\nname = \"t\"\n[calibration]\nchecked = nan\n\
                 [device]\nkind = \"servovalve_4way\"\n[[run]]\nid = \"a\"\ntest = \"internal_leakage\"\n\
                 supply_pressure_Pa = 1e6\nlimits = [1.0, inf]\n";
-    let d = TempDir::new("reg-nan").files(&[("dataset.toml", toml), ("runs/a.csv", "i_A,q_m3s\n0,1e-6\n")]);
+    let d = TempDir::new("reg-nan").files(&[
+        ("dataset.toml", toml),
+        ("runs/a.csv", "i_A,q_m3s\n0,1e-6\n"),
+    ]);
     let e = load(d.path()).unwrap_err();
-    assert!(e.to_string().ends_with("dataset.toml: top level: key `calibration`: holds a non-finite number"), "{e}");
+    assert!(
+        e.to_string()
+            .ends_with("dataset.toml: top level: key `calibration`: holds a non-finite number"),
+        "{e}"
+    );
     let fixed = toml.replace("checked = nan", "checked = 1.0");
-    let d = TempDir::new("reg-nan").files(&[("dataset.toml", &fixed), ("runs/a.csv", "i_A,q_m3s\n0,1e-6\n")]);
+    let d = TempDir::new("reg-nan").files(&[
+        ("dataset.toml", &fixed),
+        ("runs/a.csv", "i_A,q_m3s\n0,1e-6\n"),
+    ]);
     let e = load(d.path()).unwrap_err();
-    assert!(e.to_string().ends_with("dataset.toml: run 'a': key `limits`: holds a non-finite number"), "{e}");
+    assert!(
+        e.to_string()
+            .ends_with("dataset.toml: run 'a': key `limits`: holds a non-finite number"),
+        "{e}"
+    );
     // and the writer refuses to produce one
     let fixed = fixed.replace("limits = [1.0, inf]", "limits = [1.0, 2.0]");
-    let d = TempDir::new("reg-nan").files(&[("dataset.toml", &fixed), ("runs/a.csv", "i_A,q_m3s\n0,1e-6\n")]);
+    let d = TempDir::new("reg-nan").files(&[
+        ("dataset.toml", &fixed),
+        ("runs/a.csv", "i_A,q_m3s\n0,1e-6\n"),
+    ]);
     let (mut ds, _) = load(d.path()).unwrap();
-    ds.meta.extra.insert("x".into(), toml::Value::Array(vec![toml::Value::Float(f64::NAN)]));
+    ds.meta.extra.insert(
+        "x".into(),
+        toml::Value::Array(vec![toml::Value::Float(f64::NAN)]),
+    );
     let e = write(&ds, d.path().join("out")).unwrap_err();
-    assert!(e.to_string().contains("meta.extra key x holds a non-finite number"), "{e}");
+    assert!(
+        e.to_string()
+            .contains("meta.extra key x holds a non-finite number"),
+        "{e}"
+    );
+}
+
+/// Deeply nested arrays and inline tables must be refused by the TOML parser, not overflow
+/// the stack (an abort `catch_unwind` could not catch).
+#[test]
+fn regression_deep_nesting_is_refused() {
+    for (open, close) in [("[", "]"), ("{a=", "}")] {
+        let deep = format!(
+            "format = \"ehva-dataset/1\"\nname = \"t\"\nx = {}1{}\n",
+            open.repeat(100_000),
+            close.repeat(100_000)
+        );
+        let d = TempDir::new("deep").files(&[("dataset.toml", &deep)]);
+        let e = load(d.path()).unwrap_err();
+        assert!(matches!(e, DataError::Toml { line: 3, .. }), "{e}");
+    }
 }

@@ -46,7 +46,8 @@ pub mod write;
 
 pub use error::DataError;
 pub use model::{
-    same_value, Column, Command, Dataset, Device, DeviceKind, Edge3, InputKind, Meta, Run, Table, TestKind, FORMAT,
+    same_value, Column, Command, Dataset, Device, DeviceKind, Edge3, InputKind, Meta, Run, Table,
+    TestKind, FORMAT,
 };
 pub use read::{load, load_with, LoadOptions};
 pub use report::{ConversionNote, LoadReport, RunReport, Site, Skipped};

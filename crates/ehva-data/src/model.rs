@@ -22,7 +22,10 @@ fn same_values(a: &[f64], b: &[f64]) -> bool {
 }
 
 fn same_maps(a: &BTreeMap<String, f64>, b: &BTreeMap<String, f64>) -> bool {
-    a.len() == b.len() && a.iter().zip(b).all(|((ka, va), (kb, vb))| ka == kb && same_value(*va, *vb))
+    a.len() == b.len()
+        && a.iter()
+            .zip(b)
+            .all(|((ka, va), (kb, vb))| ka == kb && same_value(*va, *vb))
 }
 
 /// A whole dataset folder.
@@ -183,9 +186,14 @@ impl DeviceKind {
     pub fn supports(self, test: TestKind) -> bool {
         use TestKind::*;
         match self {
-            DeviceKind::ServovalveThreeWay => matches!(test, NoLoadFlow | InternalLeakage | PressureFlow),
+            DeviceKind::ServovalveThreeWay => {
+                matches!(test, NoLoadFlow | InternalLeakage | PressureFlow)
+            }
             DeviceKind::ServovalveFourWay => {
-                matches!(test, NoLoadFlow | BlockedLoadPressure | InternalLeakage | PressureFlow)
+                matches!(
+                    test,
+                    NoLoadFlow | BlockedLoadPressure | InternalLeakage | PressureFlow
+                )
             }
             DeviceKind::ValveDrive => test == LiftTrace,
         }
@@ -278,7 +286,9 @@ impl Command {
 
 impl PartialEq for Command {
     fn eq(&self, o: &Self) -> bool {
-        self.kind == o.kind && same_values(&self.t_s, &o.t_s) && same_values(&self.values, &o.values)
+        self.kind == o.kind
+            && same_values(&self.t_s, &o.t_s)
+            && same_values(&self.values, &o.values)
     }
 }
 
@@ -329,7 +339,9 @@ impl Run {
 
     /// The CSV path relative to the dataset folder.
     pub fn file_path(&self) -> String {
-        self.file.clone().unwrap_or_else(|| format!("runs/{}.csv", self.id))
+        self.file
+            .clone()
+            .unwrap_or_else(|| format!("runs/{}.csv", self.id))
     }
 
     /// A numeric condition by canonical name.
@@ -453,7 +465,10 @@ mod tests {
         for t in TestKind::ALL {
             assert_eq!(t.as_str().parse::<TestKind>(), Ok(t));
         }
-        assert!("lift".parse::<TestKind>().unwrap_err().contains("lift_trace"));
+        assert!("lift"
+            .parse::<TestKind>()
+            .unwrap_err()
+            .contains("lift_trace"));
         assert_eq!("AT".parse::<Edge3>(), Ok(Edge3::AT));
     }
 
@@ -507,7 +522,11 @@ mod tests {
         let t = Table::new().with("i_A", vec![0.1]).with("u_V", vec![1.0]);
         let r = Run::new("a", TestKind::LiftTrace, t);
         assert_eq!(r.input().unwrap().0, InputKind::Voltage);
-        let r = Run::new("b", TestKind::NoLoadFlow, Table::new().with("i_A", vec![0.1]));
+        let r = Run::new(
+            "b",
+            TestKind::NoLoadFlow,
+            Table::new().with("i_A", vec![0.1]),
+        );
         assert_eq!(r.input(), Some((InputKind::Current, &[0.1][..])));
         let mut r = Run::new("c", TestKind::PressureFlow, Table::new());
         assert_eq!(r.input(), None);

@@ -6,7 +6,10 @@ use std::fs;
 use std::path::{Component, Path};
 
 use crate::error::DataError;
-use crate::model::{Column, Command, Dataset, Device, DeviceKind, Edge3, InputKind, Meta, Run, Table, TestKind, FORMAT};
+use crate::model::{
+    Column, Command, Dataset, Device, DeviceKind, Edge3, InputKind, Meta, Run, Table, TestKind,
+    FORMAT,
+};
 use crate::report::{ConversionNote, LoadReport, RunReport, Site, Skipped, SKIPPED_ROWS_KEPT};
 use crate::units::{known_suffixes, parse_name, NameError};
 
@@ -27,7 +30,15 @@ impl std::fmt::Debug for LoadOptions<'_> {
 }
 
 /// Top-level keys with a meaning; any other is kept in [`Meta::extra`].
-pub(crate) const META_KEYS: [&str; 7] = ["format", "name", "title", "source", "synthetic", "device", "run"];
+pub(crate) const META_KEYS: [&str; 7] = [
+    "format",
+    "name",
+    "title",
+    "source",
+    "synthetic",
+    "device",
+    "run",
+];
 /// `[[run]]` keys with a meaning besides the numeric conditions.
 pub(crate) const RUN_KEYS: [&str; 5] = ["id", "test", "file", "edge", "command"];
 
@@ -37,7 +48,10 @@ pub fn load(dir: impl AsRef<Path>) -> Result<(Dataset, LoadReport), DataError> {
 }
 
 /// [`load`] with options.
-pub fn load_with(dir: impl AsRef<Path>, opts: &LoadOptions<'_>) -> Result<(Dataset, LoadReport), DataError> {
+pub fn load_with(
+    dir: impl AsRef<Path>,
+    opts: &LoadOptions<'_>,
+) -> Result<(Dataset, LoadReport), DataError> {
     let mut dir = dir.as_ref().to_path_buf();
     if dir.file_name().is_some_and(|n| n == "dataset.toml") && dir.is_file() {
         dir.pop();
@@ -70,7 +84,11 @@ pub fn load_with(dir: impl AsRef<Path>, opts: &LoadOptions<'_>) -> Result<(Datas
             rows_kept: table.n_rows(),
             skipped,
             columns: table.columns.iter().map(|c| c.name.clone()).collect(),
-            conditions: run.conditions.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+            conditions: run
+                .conditions
+                .iter()
+                .map(|(k, v)| (k.clone(), *v))
+                .collect(),
             conversions,
         });
         run.table = table;
@@ -80,6 +98,7 @@ pub fn load_with(dir: impl AsRef<Path>, opts: &LoadOptions<'_>) -> Result<(Datas
         name: meta.name.clone(),
         kind: device.kind,
         synthetic: meta.synthetic,
+        params: device.params.keys().cloned().collect(),
         runs: reports,
     };
     Ok((Dataset { meta, device, runs }, report))
@@ -96,7 +115,8 @@ pub(crate) fn is_safe_name(s: &str) -> bool {
     !s.is_empty()
         && s.len() <= 200
         && !s.starts_with('.')
-        && s.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
+        && s.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
 }
 
 /// `file` must stay inside the dataset folder: a relative path of plain components.
@@ -110,7 +130,11 @@ pub(crate) fn check_file_path(file: &str) -> Result<String, String> {
         match c {
             Component::Normal(s) => parts.push(s.to_string_lossy().into_owned()),
             Component::CurDir => {}
-            _ => return Err("must be a relative path inside the dataset folder, without `..`".into()),
+            _ => {
+                return Err(
+                    "must be a relative path inside the dataset folder, without `..`".into(),
+                )
+            }
         }
     }
     if parts.is_empty() {
@@ -127,7 +151,10 @@ fn line_col(text: &str, byte: usize) -> (usize, usize) {
     let byte = byte.min(text.len());
     let before = &text.as_bytes()[..byte];
     let line = before.iter().filter(|&&b| b == b'\n').count() + 1;
-    let start = before.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    let start = before
+        .iter()
+        .rposition(|&b| b == b'\n')
+        .map_or(0, |i| i + 1);
     let column = String::from_utf8_lossy(&before[start..]).chars().count() + 1;
     (line, column)
 }
@@ -164,7 +191,10 @@ fn as_number(v: &toml::Value) -> Option<f64> {
 }
 
 /// Reads a `dataset.toml` into its parts.
-fn read_toml(path: &Path, opts: &LoadOptions<'_>) -> Result<(Meta, Device, Vec<RunHead>), DataError> {
+fn read_toml(
+    path: &Path,
+    opts: &LoadOptions<'_>,
+) -> Result<(Meta, Device, Vec<RunHead>), DataError> {
     let bytes = fs::read(path).map_err(|source| DataError::Io {
         path: path.to_path_buf(),
         action: "cannot read the dataset description",
@@ -210,7 +240,8 @@ fn read_toml(path: &Path, opts: &LoadOptions<'_>) -> Result<(Meta, Device, Vec<R
             })
         }
     }
-    let name = take_string(&mut top, path, top_place, "name")?.ok_or_else(|| missing(path, top_place, "name"))?;
+    let name = take_string(&mut top, path, top_place, "name")?
+        .ok_or_else(|| missing(path, top_place, "name"))?;
     if !is_safe_name(&name) {
         return Err(DataError::InvalidValue {
             path: p(),
@@ -234,12 +265,25 @@ fn read_toml(path: &Path, opts: &LoadOptions<'_>) -> Result<(Meta, Device, Vec<R
     let run_values = match top.remove("run") {
         None => return Err(DataError::NoRuns { path: p() }),
         Some(toml::Value::Array(a)) => a,
-        Some(v) => return Err(wrong(path, top_place, "run", "an array of tables ([[run]])", &v)),
+        Some(v) => {
+            return Err(wrong(
+                path,
+                top_place,
+                "run",
+                "an array of tables ([[run]])",
+                &v,
+            ))
+        }
     };
     top.remove("format");
     for (k, v) in &top {
         if has_non_finite(v) {
-            return Err(invalid(path, top_place, k, "holds a non-finite number".into()));
+            return Err(invalid(
+                path,
+                top_place,
+                k,
+                "holds a non-finite number".into(),
+            ));
         }
     }
     let meta = Meta {
@@ -268,12 +312,13 @@ fn read_toml(path: &Path, opts: &LoadOptions<'_>) -> Result<(Meta, Device, Vec<R
                 id: head.run.id,
             });
         }
-        let norm = check_file_path(&head.run.file_path()).map_err(|message| DataError::InvalidValue {
-            path: p(),
-            place: format!("run '{}'", head.run.id),
-            key: "file".into(),
-            message,
-        })?;
+        let norm =
+            check_file_path(&head.run.file_path()).map_err(|message| DataError::InvalidValue {
+                path: p(),
+                place: format!("run '{}'", head.run.id),
+                key: "file".into(),
+                message,
+            })?;
         if let Some(first) = files.insert(norm.clone(), head.run.id.clone()) {
             return Err(DataError::DuplicateRunFile {
                 path: p(),
@@ -295,7 +340,13 @@ fn missing(path: &Path, place: &str, key: &str) -> DataError {
     }
 }
 
-fn wrong(path: &Path, place: &str, key: &str, expected: &'static str, found: &toml::Value) -> DataError {
+fn wrong(
+    path: &Path,
+    place: &str,
+    key: &str,
+    expected: &'static str,
+    found: &toml::Value,
+) -> DataError {
     DataError::WrongType {
         path: path.to_path_buf(),
         place: place.into(),
@@ -314,7 +365,12 @@ fn invalid(path: &Path, place: &str, key: &str, message: String) -> DataError {
     }
 }
 
-fn take_string(t: &mut toml::Table, path: &Path, place: &str, key: &str) -> Result<Option<String>, DataError> {
+fn take_string(
+    t: &mut toml::Table,
+    path: &Path,
+    place: &str,
+    key: &str,
+) -> Result<Option<String>, DataError> {
     match t.remove(key) {
         None => Ok(None),
         Some(toml::Value::String(s)) => Ok(Some(s)),
@@ -322,10 +378,17 @@ fn take_string(t: &mut toml::Table, path: &Path, place: &str, key: &str) -> Resu
     }
 }
 
-fn read_device(mut t: toml::Table, path: &Path, opts: &LoadOptions<'_>) -> Result<Device, DataError> {
+fn read_device(
+    mut t: toml::Table,
+    path: &Path,
+    opts: &LoadOptions<'_>,
+) -> Result<Device, DataError> {
     let place = "[device]";
-    let kind_s = take_string(&mut t, path, place, "kind")?.ok_or_else(|| missing(path, place, "kind"))?;
-    let kind: DeviceKind = kind_s.parse().map_err(|m| invalid(path, place, "kind", m))?;
+    let kind_s =
+        take_string(&mut t, path, place, "kind")?.ok_or_else(|| missing(path, place, "kind"))?;
+    let kind: DeviceKind = kind_s
+        .parse()
+        .map_err(|m| invalid(path, place, "kind", m))?;
     let mut device = Device::new(kind);
     match t.remove("notes") {
         None => {}
@@ -343,7 +406,13 @@ fn read_device(mut t: toml::Table, path: &Path, opts: &LoadOptions<'_>) -> Resul
     }
     for (k, v) in t {
         let Some(x) = as_number(&v) else {
-            return Err(wrong(path, place, &k, "a number (a parameter in SI units)", &v));
+            return Err(wrong(
+                path,
+                place,
+                &k,
+                "a number (a parameter in SI units)",
+                &v,
+            ));
         };
         if !x.is_finite() {
             return Err(invalid(path, place, &k, format!("{x} is not finite")));
@@ -385,19 +454,29 @@ fn convert_key(path: &Path, place: &str, key: &str) -> Result<crate::units::Pars
     })
 }
 
-fn read_run(mut t: toml::Table, place0: &str, kind: DeviceKind, path: &Path) -> Result<RunHead, DataError> {
+fn read_run(
+    mut t: toml::Table,
+    place0: &str,
+    kind: DeviceKind,
+    path: &Path,
+) -> Result<RunHead, DataError> {
     let id = take_string(&mut t, path, place0, "id")?.ok_or_else(|| missing(path, place0, "id"))?;
     if !is_safe_name(&id) {
         return Err(invalid(
             path,
             place0,
             "id",
-            format!("{id:?} is not a folder-safe identifier ([A-Za-z0-9._-], not starting with a dot)"),
+            format!(
+                "{id:?} is not a folder-safe identifier ([A-Za-z0-9._-], not starting with a dot)"
+            ),
         ));
     }
     let place = format!("run '{id}'");
-    let test_s = take_string(&mut t, path, &place, "test")?.ok_or_else(|| missing(path, &place, "test"))?;
-    let test: TestKind = test_s.parse().map_err(|m| invalid(path, &place, "test", m))?;
+    let test_s =
+        take_string(&mut t, path, &place, "test")?.ok_or_else(|| missing(path, &place, "test"))?;
+    let test: TestKind = test_s
+        .parse()
+        .map_err(|m| invalid(path, &place, "test", m))?;
     if !kind.supports(test) {
         return Err(DataError::TestNotSupported {
             path: path.to_path_buf(),
@@ -412,19 +491,39 @@ fn read_run(mut t: toml::Table, place0: &str, kind: DeviceKind, path: &Path) -> 
         None => None,
         Some(s) => {
             if kind != DeviceKind::ServovalveThreeWay {
-                return Err(invalid(path, &place, "edge", format!("only a servovalve_3way has a tested edge, this is a {kind}")));
+                return Err(invalid(
+                    path,
+                    &place,
+                    "edge",
+                    format!("only a servovalve_3way has a tested edge, this is a {kind}"),
+                ));
             }
-            Some(s.parse::<Edge3>().map_err(|m| invalid(path, &place, "edge", m))?)
+            Some(
+                s.parse::<Edge3>()
+                    .map_err(|m| invalid(path, &place, "edge", m))?,
+            )
         }
     };
     if kind == DeviceKind::ServovalveThreeWay && test == TestKind::NoLoadFlow && edge.is_none() {
-        return Err(missing(path, &format!("{place} (no_load_flow on a servovalve_3way: \"PA\" or \"AT\")"), "edge"));
+        return Err(missing(
+            path,
+            &format!("{place} (no_load_flow on a servovalve_3way: \"PA\" or \"AT\")"),
+            "edge",
+        ));
     }
     let mut conversions = Vec::new();
     let command = match t.remove("command") {
         None => None,
         Some(toml::Value::Table(c)) => Some(read_command(c, path, &id, &mut conversions)?),
-        Some(v) => return Err(wrong(path, &place, "command", "a table ([run.command])", &v)),
+        Some(v) => {
+            return Err(wrong(
+                path,
+                &place,
+                "command",
+                "a table ([run.command])",
+                &v,
+            ))
+        }
     };
     let mut conditions = BTreeMap::new();
     let mut sources: BTreeMap<String, String> = BTreeMap::new();
@@ -432,7 +531,12 @@ fn read_run(mut t: toml::Table, place0: &str, kind: DeviceKind, path: &Path) -> 
     for (k, v) in t {
         let Some(x) = as_number(&v) else {
             if has_non_finite(&v) {
-                return Err(invalid(path, &place, &k, "holds a non-finite number".into()));
+                return Err(invalid(
+                    path,
+                    &place,
+                    &k,
+                    "holds a non-finite number".into(),
+                ));
             }
             extra.insert(k, v);
             continue;
@@ -446,7 +550,12 @@ fn read_run(mut t: toml::Table, place0: &str, kind: DeviceKind, path: &Path) -> 
             None => x,
         };
         if !value.is_finite() {
-            return Err(invalid(path, &place, &k, format!("{x} overflows when converted to {}", parsed.canonical)));
+            return Err(invalid(
+                path,
+                &place,
+                &k,
+                format!("{x} overflows when converted to {}", parsed.canonical),
+            ));
         }
         if let Some(first) = sources.insert(parsed.canonical.clone(), k.clone()) {
             return Err(DataError::DuplicateName {
@@ -468,7 +577,12 @@ fn read_run(mut t: toml::Table, place0: &str, kind: DeviceKind, path: &Path) -> 
         conditions.insert(parsed.canonical, value);
     }
     if let Some(k) = extra.keys().find(|k| conditions.contains_key(*k)) {
-        return Err(invalid(path, &place, k, "given both as a number and as a non-number".into()));
+        return Err(invalid(
+            path,
+            &place,
+            k,
+            "given both as a number and as a non-number".into(),
+        ));
     }
     for c in test.required_conditions() {
         if !conditions.contains_key(*c) {
@@ -480,7 +594,10 @@ fn read_run(mut t: toml::Table, place0: &str, kind: DeviceKind, path: &Path) -> 
             });
         }
     }
-    if test == TestKind::PressureFlow && !conditions.contains_key("input_A") && !conditions.contains_key("input_V") {
+    if test == TestKind::PressureFlow
+        && !conditions.contains_key("input_A")
+        && !conditions.contains_key("input_V")
+    {
         return Err(DataError::MissingCondition {
             path: path.to_path_buf(),
             run: id,
@@ -501,7 +618,12 @@ fn read_run(mut t: toml::Table, place0: &str, kind: DeviceKind, path: &Path) -> 
     Ok(RunHead { run, conversions })
 }
 
-fn read_command(t: toml::Table, path: &Path, id: &str, notes: &mut Vec<ConversionNote>) -> Result<Command, DataError> {
+fn read_command(
+    t: toml::Table,
+    path: &Path,
+    id: &str,
+    notes: &mut Vec<ConversionNote>,
+) -> Result<Command, DataError> {
     let bad = |message: String| DataError::BadCommand {
         path: path.to_path_buf(),
         run: id.to_string(),
@@ -518,10 +640,14 @@ fn read_command(t: toml::Table, path: &Path, id: &str, notes: &mut Vec<Conversio
         let factor = parsed.conversion.as_ref().map_or(1.0, |c| c.factor);
         let mut values = Vec::with_capacity(items.len());
         for (j, item) in items.iter().enumerate() {
-            let x = as_number(item).ok_or_else(|| bad(format!("{k}[{j}] is {}, not a number", type_of(item))))?;
+            let x = as_number(item)
+                .ok_or_else(|| bad(format!("{k}[{j}] is {}, not a number", type_of(item))))?;
             let y = x * factor;
             if !y.is_finite() {
-                return Err(bad(format!("{k}[{j}] = {x} is not finite in {}", parsed.canonical)));
+                return Err(bad(format!(
+                    "{k}[{j}] = {x} is not finite in {}",
+                    parsed.canonical
+                )));
             }
             values.push(y);
         }
@@ -529,7 +655,11 @@ fn read_command(t: toml::Table, path: &Path, id: &str, notes: &mut Vec<Conversio
             "t_s" => None,
             "u_V" => Some(InputKind::Voltage),
             "i_A" => Some(InputKind::Current),
-            other => return Err(bad(format!("unexpected key {k} ({other}); expected t_s and one of u_V, i_A"))),
+            other => {
+                return Err(bad(format!(
+                    "unexpected key {k} ({other}); expected t_s and one of u_V, i_A"
+                )))
+            }
         };
         if let Some(c) = parsed.conversion {
             notes.push(ConversionNote {
@@ -542,7 +672,9 @@ fn read_command(t: toml::Table, path: &Path, id: &str, notes: &mut Vec<Conversio
         match slot_kind {
             None if t_s.is_some() => return Err(bad("t_s given twice".into())),
             None => t_s = Some(values),
-            Some(_) if input.is_some() => return Err(bad("more than one input vector (u_V, i_A)".into())),
+            Some(_) if input.is_some() => {
+                return Err(bad("more than one input vector (u_V, i_A)".into()))
+            }
             Some(kind) => input = Some((kind, values)),
         }
     }
@@ -552,17 +684,30 @@ fn read_command(t: toml::Table, path: &Path, id: &str, notes: &mut Vec<Conversio
         return Err(bad("t_s is empty".into()));
     }
     if t_s.len() != values.len() {
-        return Err(bad(format!("t_s has {} values, {} has {}", t_s.len(), kind.column(), values.len())));
+        return Err(bad(format!(
+            "t_s has {} values, {} has {}",
+            t_s.len(),
+            kind.column(),
+            values.len()
+        )));
     }
     if let Some(j) = (1..t_s.len()).find(|&j| t_s[j] <= t_s[j - 1]) {
-        return Err(bad(format!("t_s is not strictly increasing: t_s[{j}] = {} after {}", t_s[j], t_s[j - 1])));
+        return Err(bad(format!(
+            "t_s is not strictly increasing: t_s[{j}] = {} after {}",
+            t_s[j],
+            t_s[j - 1]
+        )));
     }
     Ok(Command { t_s, kind, values })
 }
 
 /// Reads one run's CSV: the table (rows with a missing required value skipped), the number of
 /// data rows in the file, and the skipped rows grouped by column.
-fn read_csv(path: &Path, toml_path: &Path, run: &Run) -> Result<(Table, usize, Vec<Skipped>), DataError> {
+fn read_csv(
+    path: &Path,
+    toml_path: &Path,
+    run: &Run,
+) -> Result<(Table, usize, Vec<Skipped>), DataError> {
     let p = || path.to_path_buf();
     let bytes = match fs::read(path) {
         Ok(b) => b,
@@ -587,7 +732,9 @@ fn read_csv(path: &Path, toml_path: &Path, run: &Run) -> Result<(Table, usize, V
         .from_reader(bytes.as_slice());
     let csv_err = |e: csv::Error| DataError::Csv {
         path: p(),
-        row: e.position().map(|pos| LineCounter::new(&bytes).line_of(pos.byte() as usize)),
+        row: e
+            .position()
+            .map(|pos| LineCounter::new(&bytes).line_of(pos.byte() as usize)),
         message: e.to_string(),
     };
     let mut lines = LineCounter::new(&bytes);
@@ -604,7 +751,11 @@ fn read_csv(path: &Path, toml_path: &Path, run: &Run) -> Result<(Table, usize, V
     let mut columns: Vec<Column> = Vec::with_capacity(rec.len());
     let mut factors = Vec::with_capacity(rec.len());
     for (j, raw) in rec.iter().enumerate() {
-        let raw = if j == 0 { raw.strip_prefix("\u{feff}".as_bytes()).unwrap_or(raw) } else { raw };
+        let raw = if j == 0 {
+            raw.strip_prefix("\u{feff}".as_bytes()).unwrap_or(raw)
+        } else {
+            raw
+        };
         let Ok(name) = std::str::from_utf8(raw) else {
             return Err(DataError::BadName {
                 path: p(),
@@ -655,7 +806,13 @@ fn read_csv(path: &Path, toml_path: &Path, run: &Run) -> Result<(Table, usize, V
     let index = |n: &str| columns.iter().position(|c| c.name == n);
 
     // required columns (DATA.md table); the input is u_V, else i_A (Run::input)
-    let found = || columns.iter().map(|c| c.name.as_str()).collect::<Vec<_>>().join(", ");
+    let found = || {
+        columns
+            .iter()
+            .map(|c| c.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     let missing_col = |column: &str| DataError::MissingColumn {
         path: p(),
         run: run.id.clone(),
@@ -668,7 +825,9 @@ fn read_csv(path: &Path, toml_path: &Path, run: &Run) -> Result<(Table, usize, V
         required.push(index(c).ok_or_else(|| missing_col(c))?);
     }
     if run.test.needs_input_column() {
-        let i = index("u_V").or_else(|| index("i_A")).ok_or_else(|| missing_col("i_A or u_V"))?;
+        let i = index("u_V")
+            .or_else(|| index("i_A"))
+            .ok_or_else(|| missing_col("i_A or u_V"))?;
         required.push(i);
     }
     let t_col = index("t_s");
@@ -755,7 +914,10 @@ fn read_csv(path: &Path, toml_path: &Path, run: &Run) -> Result<(Table, usize, V
         }
     }
     if columns[0].values.is_empty() {
-        return Err(DataError::NoRows { path: p(), read: rows_read });
+        return Err(DataError::NoRows {
+            path: p(),
+            read: rows_read,
+        });
     }
     Ok((Table { columns }, rows_read, skipped))
 }
@@ -770,7 +932,11 @@ struct LineCounter<'a> {
 
 impl<'a> LineCounter<'a> {
     fn new(bytes: &'a [u8]) -> Self {
-        LineCounter { bytes, pos: 0, line: 1 }
+        LineCounter {
+            bytes,
+            pos: 0,
+            line: 1,
+        }
     }
 
     /// The line of the record that csv says starts at `start`: csv points at the end of the
@@ -799,7 +965,9 @@ enum FieldError {
 
 /// One CSV field: empty is missing (NaN); anything else must be a finite number.
 fn parse_field(raw: &[u8], factor: Option<f64>) -> Result<f64, FieldError> {
-    let s = std::str::from_utf8(raw).map_err(|_| FieldError::NotANumber)?.trim();
+    let s = std::str::from_utf8(raw)
+        .map_err(|_| FieldError::NotANumber)?
+        .trim();
     if s.is_empty() {
         return Ok(f64::NAN);
     }

@@ -14,6 +14,8 @@ pub struct LoadReport {
     pub name: String,
     pub kind: DeviceKind,
     pub synthetic: bool,
+    /// The known `[device]` parameters (fixed in a fit).
+    pub params: Vec<String>,
     pub runs: Vec<RunReport>,
 }
 
@@ -99,19 +101,37 @@ impl LoadReport {
     }
 }
 
+/// Plain for everyday magnitudes (`210`, `0.025`), exponent otherwise (`2.0684e7`).
+fn short(v: f64) -> String {
+    let a = v.abs();
+    if a == 0.0 || (1e-3..1e6).contains(&a) {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
+
 fn plural(n: usize, one: &str, many: &str) -> String {
     format!("{n} {}", if n == 1 { one } else { many })
 }
 
 impl fmt::Display for LoadReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let tests: Vec<String> = self.tests().iter().map(|(t, n)| format!("{t} x{n}")).collect();
+        let tests: Vec<String> = self
+            .tests()
+            .iter()
+            .map(|(t, n)| format!("{t} x{n}"))
+            .collect();
         writeln!(
             f,
             "dataset {} ({}, {}): {}; {}",
             self.name,
             self.kind,
-            if self.synthetic { "synthetic" } else { "measured" },
+            if self.synthetic {
+                "synthetic"
+            } else {
+                "measured"
+            },
             plural(self.runs.len(), "run", "runs"),
             tests.join(", ")
         )?;
@@ -123,11 +143,40 @@ impl fmt::Display for LoadReport {
             self.rows_skipped(),
             plural(self.conversions(), "unit conversion", "unit conversions")
         )?;
-        let wid = self.runs.iter().map(|r| r.id.chars().count()).max().unwrap_or(0);
-        let wtest = self.runs.iter().map(|r| r.test.as_str().len()).max().unwrap_or(0);
-        let wrows = self.runs.iter().map(|r| r.rows_kept.to_string().len()).max().unwrap_or(0);
+        if self.params.is_empty() {
+            writeln!(f, "known [device] parameters: none")?;
+        } else {
+            writeln!(
+                f,
+                "known [device] parameters ({}): {}",
+                self.params.len(),
+                self.params.join(", ")
+            )?;
+        }
+        let wid = self
+            .runs
+            .iter()
+            .map(|r| r.id.chars().count())
+            .max()
+            .unwrap_or(0);
+        let wtest = self
+            .runs
+            .iter()
+            .map(|r| r.test.as_str().len())
+            .max()
+            .unwrap_or(0);
+        let wrows = self
+            .runs
+            .iter()
+            .map(|r| r.rows_kept.to_string().len())
+            .max()
+            .unwrap_or(0);
         for r in &self.runs {
-            let conds: Vec<String> = r.conditions.iter().map(|(k, v)| format!("{k}={v:e}")).collect();
+            let conds: Vec<String> = r
+                .conditions
+                .iter()
+                .map(|(k, v)| format!("{k}={}", short(*v)))
+                .collect();
             write!(
                 f,
                 "  {:wid$}  {:wtest$}  {:>wrows$} rows  [{}]",
@@ -140,24 +189,46 @@ impl fmt::Display for LoadReport {
                 write!(f, "  {}", conds.join(" "))?;
             }
             writeln!(f)?;
-            for s in &r.skipped {
-                let rows: Vec<String> = s.first_rows.iter().map(usize::to_string).collect();
-                let more = if s.count > s.first_rows.len() { ", ..." } else { "" };
-                writeln!(
-                    f,
-                    "    skipped {} with an empty {} (lines {}{more})",
-                    plural(s.count, "row", "rows"),
-                    s.column,
-                    rows.join(", ")
-                )?;
+            if !r.skipped.is_empty() {
+                let parts: Vec<String> = r
+                    .skipped
+                    .iter()
+                    .map(|s| {
+                        let rows: Vec<String> = s.first_rows.iter().map(usize::to_string).collect();
+                        let more = if s.count > s.first_rows.len() {
+                            ", ..."
+                        } else {
+                            ""
+                        };
+                        format!(
+                            "{} with an empty {} ({} {}{more})",
+                            plural(s.count, "row", "rows"),
+                            s.column,
+                            if s.first_rows.len() == 1 {
+                                "line"
+                            } else {
+                                "lines"
+                            },
+                            rows.join(", ")
+                        )
+                    })
+                    .collect();
+                writeln!(f, "    skipped: {}", parts.join("; "))?;
             }
-            for c in &r.conversions {
-                let site = match c.site {
-                    Site::Column => "column",
-                    Site::Condition => "condition",
-                    Site::Command => "command",
-                };
-                writeln!(f, "    {site} {} -> {}: {}", c.from, c.to, c.conversion)?;
+            if !r.conversions.is_empty() {
+                let parts: Vec<String> = r
+                    .conversions
+                    .iter()
+                    .map(|c| {
+                        let site = match c.site {
+                            Site::Column => "",
+                            Site::Condition => "[run] ",
+                            Site::Command => "[run.command] ",
+                        };
+                        format!("{site}{} -> {} (x {:e})", c.from, c.to, c.conversion.factor)
+                    })
+                    .collect();
+                writeln!(f, "    units: {}", parts.join(", "))?;
             }
         }
         Ok(())

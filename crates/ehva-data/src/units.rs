@@ -30,7 +30,12 @@ const fn kept(suffix: &'static str, what: &'static str) -> UnitDef {
     }
 }
 
-const fn lab(suffix: &'static str, canonical: &'static str, factor: f64, what: &'static str) -> UnitDef {
+const fn lab(
+    suffix: &'static str,
+    canonical: &'static str,
+    factor: f64,
+    what: &'static str,
+) -> UnitDef {
     UnitDef {
         suffix,
         canonical,
@@ -84,7 +89,11 @@ pub fn unit(suffix: &str) -> Option<&'static UnitDef> {
 
 /// The known suffixes, comma separated, for error messages.
 pub fn known_suffixes() -> String {
-    UNITS.iter().map(|u| u.suffix).collect::<Vec<_>>().join(", ")
+    UNITS
+        .iter()
+        .map(|u| u.suffix)
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// A unit conversion applied on load: `values_in_to = values_in_from * factor`.
@@ -100,7 +109,11 @@ pub struct Conversion {
 
 impl std::fmt::Display for Conversion {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} -> {} (x {:e})", self.from_unit, self.to_unit, self.factor)
+        write!(
+            f,
+            "{} -> {} (x {:e})",
+            self.from_unit, self.to_unit, self.factor
+        )
     }
 }
 
@@ -164,7 +177,17 @@ mod tests {
 
     #[test]
     fn canonical_names_are_kept() {
-        for n in ["t_s", "i_A", "u_V", "q_m3s", "pA_Pa", "y_m", "spring_preload_N", "sample", "engine_speed_rpm"] {
+        for n in [
+            "t_s",
+            "i_A",
+            "u_V",
+            "q_m3s",
+            "pA_Pa",
+            "y_m",
+            "spring_preload_N",
+            "sample",
+            "engine_speed_rpm",
+        ] {
             let p = parse_name(n).unwrap();
             assert_eq!(p.canonical, n);
             assert!(p.conversion.is_none());
@@ -202,7 +225,10 @@ mod tests {
         assert_eq!(parse_name(""), Err(NameError::Empty));
         assert_eq!(parse_name("_s"), Err(NameError::EmptyQuantity));
         assert_eq!(parse_name("q_"), Err(NameError::UnknownUnit(String::new())));
-        assert_eq!(parse_name("p_mpa"), Err(NameError::UnknownUnit("mpa".into())));
+        assert_eq!(
+            parse_name("p_mpa"),
+            Err(NameError::UnknownUnit("mpa".into()))
+        );
         assert_eq!(parse_name("T_C"), Err(NameError::UnknownUnit("C".into())));
         assert!(known_suffixes().starts_with("s, A, V, m3s, Pa, m, N"));
     }
@@ -210,7 +236,11 @@ mod tests {
     #[test]
     fn suffixes_are_unique_and_canonical_targets_exist() {
         for (i, u) in UNITS.iter().enumerate() {
-            assert!(UNITS[i + 1..].iter().all(|v| v.suffix != u.suffix), "{}", u.suffix);
+            assert!(
+                UNITS[i + 1..].iter().all(|v| v.suffix != u.suffix),
+                "{}",
+                u.suffix
+            );
             let c = unit(u.canonical).unwrap();
             assert_eq!(c.canonical, c.suffix);
             assert!(u.factor.is_finite() && u.factor > 0.0);

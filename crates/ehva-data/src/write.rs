@@ -30,9 +30,14 @@ pub fn write(ds: &Dataset, dir: impl AsRef<Path>) -> Result<(), DataError> {
         Err(_) => false,
     };
     if exists && !dir.join("dataset.toml").is_file() {
-        let empty = fs::read_dir(dir).map_err(|source| io(dir, "cannot list the folder", source))?.next().is_none();
+        let empty = fs::read_dir(dir)
+            .map_err(|source| io(dir, "cannot list the folder", source))?
+            .next()
+            .is_none();
         if !empty {
-            return Err(refuse("the folder exists and holds no dataset.toml: not a dataset folder".into()));
+            return Err(refuse(
+                "the folder exists and holds no dataset.toml: not a dataset folder".into(),
+            ));
         }
     }
     let leaf = dir
@@ -44,7 +49,8 @@ pub fn write(ds: &Dataset, dir: impl AsRef<Path>) -> Result<(), DataError> {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    fs::create_dir_all(&parent).map_err(|source| io(&parent, "cannot create the folder", source))?;
+    fs::create_dir_all(&parent)
+        .map_err(|source| io(&parent, "cannot create the folder", source))?;
 
     let tmp = sibling(&parent, &leaf, "tmp");
     let result = write_into(ds, &tmp).and_then(|()| verify(ds, &tmp, dir));
@@ -96,16 +102,46 @@ fn check(ds: &Dataset, dir: &Path) -> Result<(), DataError> {
         reason,
     };
     if ds.meta.format != FORMAT {
-        return Err(bad(format!("format {:?} is not {FORMAT:?}", ds.meta.format)));
+        return Err(bad(format!(
+            "format {:?} is not {FORMAT:?}",
+            ds.meta.format
+        )));
     }
     if !is_safe_name(&ds.meta.name) {
-        return Err(bad(format!("name {:?} is not a folder-safe identifier", ds.meta.name)));
+        return Err(bad(format!(
+            "name {:?} is not a folder-safe identifier",
+            ds.meta.name
+        )));
     }
-    if let Some(k) = ds.meta.extra.keys().find(|k| META_KEYS.contains(&k.as_str())) {
+    if let Some(k) = ds
+        .meta
+        .extra
+        .keys()
+        .find(|k| META_KEYS.contains(&k.as_str()))
+    {
         return Err(bad(format!("meta.extra holds the reserved key {k}")));
     }
-    if let Some(k) = ds.meta.extra.iter().find(|(_, v)| has_non_finite(v)).map(|(k, _)| k) {
+    if let Some(k) = ds
+        .meta
+        .extra
+        .iter()
+        .find(|(_, v)| has_non_finite(v))
+        .map(|(k, _)| k)
+    {
         return Err(bad(format!("meta.extra key {k} holds a non-finite number")));
+    }
+    if let Some(k) = ds
+        .device
+        .params
+        .keys()
+        .find(|k| *k == "kind" || *k == "notes")
+    {
+        return Err(bad(format!(
+            "[device] parameter {k} clashes with the key of that name"
+        )));
+    }
+    if let Some((k, v)) = ds.device.params.iter().find(|(_, v)| !v.is_finite()) {
+        return Err(bad(format!("[device] parameter {k} = {v} is not finite")));
     }
     if ds.runs.is_empty() {
         return Err(bad("the dataset has no runs".into()));
@@ -120,9 +156,12 @@ fn check(ds: &Dataset, dir: &Path) -> Result<(), DataError> {
         if !files.insert(file.clone()) {
             return Err(w(format!("file {file} is used by another run")));
         }
-        for k in r.conditions.keys() {
+        for (k, v) in &r.conditions {
             if !is_canonical(k) {
                 return Err(w(format!("condition {k} is not a canonical SI name")));
+            }
+            if !v.is_finite() {
+                return Err(w(format!("condition {k} = {v} is not finite")));
             }
         }
         for (k, v) in &r.extra {
@@ -130,7 +169,9 @@ fn check(ds: &Dataset, dir: &Path) -> Result<(), DataError> {
                 return Err(w(format!("extra key {k} is reserved or also a condition")));
             }
             if matches!(v, toml::Value::Integer(_) | toml::Value::Float(_)) {
-                return Err(w(format!("extra key {k} is a number: numbers belong in conditions")));
+                return Err(w(format!(
+                    "extra key {k} is a number: numbers belong in conditions"
+                )));
             }
             if has_non_finite(v) {
                 return Err(w(format!("extra key {k} holds a non-finite number")));
@@ -155,7 +196,11 @@ fn check_table(r: &Run) -> Result<(), String> {
             return Err(format!("column {} appears twice", c.name));
         }
         if c.values.len() != n {
-            return Err(format!("column {} has {} values, the table {n} rows", c.name, c.values.len()));
+            return Err(format!(
+                "column {} has {} values, the table {n} rows",
+                c.name,
+                c.values.len()
+            ));
         }
         if let Some(i) = c.values.iter().position(|v| v.is_infinite()) {
             return Err(format!("column {} row {i} is infinite", c.name));
@@ -168,7 +213,11 @@ fn check_table(r: &Run) -> Result<(), String> {
         }
     }
     for name in required {
-        if let Some(i) = r.table.get(name).and_then(|v| v.iter().position(|x| x.is_nan())) {
+        if let Some(i) = r
+            .table
+            .get(name)
+            .and_then(|v| v.iter().position(|x| x.is_nan()))
+        {
             return Err(format!(
                 "required column {name} is missing a value in row {i} (the reader would skip the row)"
             ));
@@ -220,11 +269,13 @@ fn first_difference(a: &Dataset, b: &Dataset) -> String {
 fn write_into(ds: &Dataset, tmp: &Path) -> Result<(), DataError> {
     fs::create_dir(tmp).map_err(|source| io(tmp, "cannot create the temporary folder", source))?;
     let toml_path = tmp.join("dataset.toml");
-    fs::write(&toml_path, toml_text(ds)).map_err(|source| io(&toml_path, "cannot write", source))?;
+    fs::write(&toml_path, toml_text(ds))
+        .map_err(|source| io(&toml_path, "cannot write", source))?;
     for r in &ds.runs {
         let path = tmp.join(r.file_path());
         if let Some(parent) = path.parent() {
-            fs::create_dir_all(parent).map_err(|source| io(parent, "cannot create the folder", source))?;
+            fs::create_dir_all(parent)
+                .map_err(|source| io(parent, "cannot create the folder", source))?;
         }
         write_csv(r, &path)?;
     }
@@ -239,7 +290,8 @@ fn write_csv(r: &Run, path: &Path) -> Result<(), DataError> {
         row: None,
         message: format!("cannot write: {e}"),
     };
-    w.write_record(r.table.columns.iter().map(|c| c.name.as_str())).map_err(err)?;
+    w.write_record(r.table.columns.iter().map(|c| c.name.as_str()))
+        .map_err(err)?;
     let mut fields: Vec<String> = vec![String::new(); r.table.columns.len()];
     for i in 0..r.table.n_rows() {
         for (f, c) in fields.iter_mut().zip(&r.table.columns) {
@@ -251,8 +303,12 @@ fn write_csv(r: &Run, path: &Path) -> Result<(), DataError> {
         }
         w.write_record(&fields).map_err(err)?;
     }
-    let mut inner = w.into_inner().map_err(|e| io(path, "cannot write", e.into_error()))?;
-    inner.flush().map_err(|source| io(path, "cannot write", source))
+    let mut inner = w
+        .into_inner()
+        .map_err(|e| io(path, "cannot write", e.into_error()))?;
+    inner
+        .flush()
+        .map_err(|source| io(path, "cannot write", source))
 }
 
 /// Shortest round-trip form, without a trailing `.0`: `-10`, `1e-6`, `0.0002129956`.
@@ -270,7 +326,10 @@ fn toml_float(v: f64) -> String {
 }
 
 fn toml_key(k: &str) -> String {
-    if !k.is_empty() && k.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-') {
+    if !k.is_empty()
+        && k.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+    {
         k.to_string()
     } else {
         toml_basic_string(k)
@@ -330,7 +389,10 @@ fn toml_value(v: &toml::Value) -> String {
             if t.is_empty() {
                 return "{}".into();
             }
-            let items: Vec<String> = t.iter().map(|(k, v)| format!("{} = {}", toml_key(k), toml_value(v))).collect();
+            let items: Vec<String> = t
+                .iter()
+                .map(|(k, v)| format!("{} = {}", toml_key(k), toml_value(v)))
+                .collect();
             format!("{{ {} }}", items.join(", "))
         }
     }
@@ -358,7 +420,11 @@ pub(crate) fn toml_text(ds: &Dataset) -> String {
     for (k, v) in &m.extra {
         let _ = writeln!(s, "{} = {}", toml_key(k), toml_value(v));
     }
-    let _ = writeln!(s, "\n[device]\nkind = {}", toml_string(ds.device.kind.as_str()));
+    let _ = writeln!(
+        s,
+        "\n[device]\nkind = {}",
+        toml_string(ds.device.kind.as_str())
+    );
     for (k, v) in &ds.device.params {
         let _ = writeln!(s, "{} = {}", toml_key(k), toml_float(*v));
     }
@@ -369,7 +435,12 @@ pub(crate) fn toml_text(ds: &Dataset) -> String {
         }
     }
     for r in &ds.runs {
-        let _ = writeln!(s, "\n[[run]]\nid = {}\ntest = {}", toml_string(&r.id), toml_string(r.test.as_str()));
+        let _ = writeln!(
+            s,
+            "\n[[run]]\nid = {}\ntest = {}",
+            toml_string(&r.id),
+            toml_string(r.test.as_str())
+        );
         if let Some(f) = &r.file {
             let _ = writeln!(s, "file = {}", toml_string(f));
         }

@@ -56,6 +56,16 @@ impl Problem for StepResponse {
     }
 }
 
+/// User + system CPU seconds of this process (all threads) from `/proc/self/stat`, assuming
+/// the usual 100 clock ticks per second; `None` off Linux.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
 fn main() {
     let truth = [120.0, 0.35, 2.0, 4e-3];
     let mut clean = vec![0.0; N];
@@ -77,8 +87,8 @@ fn main() {
     let mut reference: Option<String> = None;
     let mut base = f64::NAN;
     println!("multi-start: {n_starts} Latin-hypercube starts + initial, 4 parameters, {N} residuals, no profiles");
-    println!("| threads | wall time [s] (best of 3) | speed-up | residual evaluations | evals/s | best cost |");
-    println!("|---|---|---|---|---|---|");
+    println!("| threads | wall time [s] (best of 3) | speed-up | CPU time / wall | residual evaluations | evals/s | best cost |");
+    println!("|---|---|---|---|---|---|---|");
     for threads in [1, 2] {
         let opts = FitOptions {
             threads: Some(threads),
@@ -95,12 +105,24 @@ fn main() {
         };
         let mut best = f64::INFINITY;
         let mut result = None;
+        let (mut cpu, mut wall) = (0.0, 0.0);
         for _ in 0..3 {
+            let c0 = cpu_seconds();
             let t0 = Instant::now();
             let r = fit(&prob, &params, &opts).expect("fit");
-            best = best.min(t0.elapsed().as_secs_f64());
+            let dt = t0.elapsed().as_secs_f64();
+            if let (Some(a), Some(b)) = (c0, cpu_seconds()) {
+                cpu += b - a;
+                wall += dt;
+            }
+            best = best.min(dt);
             result = Some(r);
         }
+        let util = if wall > 0.0 {
+            format!("{:.2}", cpu / wall)
+        } else {
+            "n/a".to_string()
+        };
         let r = result.unwrap();
         let json = serde_json::to_string(&r).unwrap();
         match &reference {
@@ -111,7 +133,7 @@ fn main() {
             base = best;
         }
         println!(
-            "| {threads} | {best:.3} | {:.2} | {} | {:.0} | {:.2} |",
+            "| {threads} | {best:.3} | {:.2} | {util} | {} | {:.0} | {:.2} |",
             base / best,
             r.evaluations,
             r.evaluations as f64 / best,

@@ -253,7 +253,7 @@ impl Rodas4 {
             let mut h = self.h.min(tol.h_max);
             let mut t1 = t + h;
             // Land on t_limit exactly; stretch by up to 10 % rather than leave a sliver.
-            if h >= remaining || t + 1.1 * h >= t_limit {
+            if h >= remaining || (t + 1.1 * h >= t_limit && remaining <= tol.h_max) {
                 h = remaining;
                 t1 = t_limit;
             }

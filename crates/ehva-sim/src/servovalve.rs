@@ -1,5 +1,11 @@
 //! Servovalve steady states (MODEL.md 1). The dynamic equations live with the drive
 //! (`drive` module); static stands and initial conditions use these.
+//!
+//! Two-stage defaults (MODEL.md 1.3) from seed 003 Table 1: `J` = Jk, `c_phi` = bk,
+//! `k_s` = Kops, `l_s` = b, `d_d` = dm, `l_h` = r, `k_i`, `m_s` = mk, `c_s` = kvtr,
+//! `F_ts` = Fstr. The table has no counterpart of `chi`, `k_phi` and `xi`: `k_phi = 1e8`,
+//! `chi = 8.75` (static gain equal to the reduced `k_x`, stable armature-spool loop) and
+//! `xi = 1000` (about 20 % less travel at 10 MPa); see docs/READINGS.md, "## drive".
 
 use crate::params::Params;
 use crate::ServovalveModel;

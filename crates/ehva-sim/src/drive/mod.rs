@@ -27,10 +27,15 @@
 //!   holds `p_V`.
 //! - `line_dynamics` uses the plain `E` in the line (as written), the chamber `E_eff`.
 //! - `seat_compliance`: the chamber sees `y_p = max(y, 0)` and, consistently, `y_p' = y'` only
-//!   for `y > 0`; the sensor zero `y_rest` is the closed rest position with `p_A = 0` and no
-//!   gas force, `(m g - F_0)/(k + k_st)`; the run starts at rest at its own initial `p_A`.
-//!   Every loss and every gain of seat contact is an event (`Seating`, `Opening`), so the
-//!   bounces are listed.
+//!   for `y > 0`. Within `together` the contact has three smooth sub-regimes (free; pressed,
+//!   force `-k_st y - c_st y'`; released, `y < 0` but the damper would pull), switched at
+//!   located events, so the kinks of `max(0, ...)` and `max(y, 0)` never fall inside a step.
+//!   The sensor zero `y_rest` is the closed rest position with `p_A = 0` and no gas force,
+//!   `(m g - F_0)/(k + k_st)`; the run starts at rest at its own initial `p_A`. Every loss and
+//!   gain of seat contact is an event (`Opening`, `Seating`), so the bounces are listed.
+//! - The input (and `p_cyl`) is linear between rows; the integrator stops at rows where its
+//!   slope changes by more than 2 % of its span per sample and restarts with a small step; if
+//!   most rows bend it a little (a noisy measured input), every row ends a step.
 //! - `spring_surge` does not change `m_v` (which already holds one third of the spring): a
 //!   user modelling the spring mass as the node should reduce `m_v` accordingly.
 //! - A rejoin slower than `v_rest` after the impact ends at the stop (`at_stop`) rather than
@@ -48,7 +53,7 @@ use crate::effects::EffectSet;
 use crate::integrate::{Rodas4, StepError, Tolerance, NMAX};
 use crate::params::Params;
 use crate::{Input, ServovalveModel, SimError};
-use model::{breakpoints, Drive, InMode, Regime};
+use model::{corners, Drive, InMode, Regime};
 
 /// Guard against runaway switching (a sensible lift has a few dozen events).
 pub const MAX_EVENTS: usize = 10_000;
@@ -286,13 +291,16 @@ pub(crate) fn integrate_run(
         regime.contact = model::Contact::Free;
     }
 
-    // Stop at sharp corners of the input and of p_cyl.
-    let mut bps = breakpoints(t_s, run.input.samples());
+    // Stop at sharp corners of the input and of p_cyl (at every row if they are rough).
+    let mut c = corners(t_s, run.input.samples());
     if let Some(pc) = run.pcyl_pa {
-        bps.extend(breakpoints(t_s, pc));
-        bps.sort_by(f64::total_cmp);
-        bps.dedup();
+        let cp = corners(t_s, pc);
+        c.major.extend(cp.major);
+        c.major.sort_by(f64::total_cmp);
+        c.major.dedup();
+        c.rough |= cp.rough;
     }
+    let (bps, rough) = (c.major, c.rough);
 
     let mut out = LiftOutput {
         t_s: t_s.to_vec(),
@@ -335,6 +343,7 @@ pub(crate) fn integrate_run(
     let mut stepper = Rodas4::new(1e-6_f64.min(opts.max_step_s));
     let mut t = t_start;
     let mut bp = 0;
+    let mut row = 1;
     let mut fired = None;
     let mut same_time_events = 0usize;
     let mut buf = [0.0; NMAX];
@@ -346,14 +355,27 @@ pub(crate) fn integrate_run(
                 reason: format!("more than {MAX_STEPS} steps"),
             });
         }
-        while bp < bps.len() && bps[bp] <= t {
+        // Limits closer than `near` count as reached (an event may land a hair before one).
+        let near = tol.h_min * 100.0;
+        while bp < bps.len() && bps[bp] <= t + near {
             bp += 1;
         }
-        let t_limit = if bp < bps.len() {
+        let mut t_limit = if bp < bps.len() {
             bps[bp].min(t_end)
         } else {
             t_end
         };
+        if rough {
+            while row < n_out && t_s[row] <= t + near {
+                row += 1;
+            }
+            if row < n_out {
+                t_limit = t_limit.min(t_s[row]);
+            }
+        }
+        if t_end - t <= near {
+            break;
+        }
         let sys = InMode { drive, regime };
         let mode = regime.mode;
         let step = stepper
@@ -368,8 +390,8 @@ pub(crate) fn integrate_run(
                     reason: format!("non-finite right-hand side (mode {})", mode.name()),
                 },
             })?;
-        if step.t1 == t_limit && t_limit < t_end {
-            // at an input corner: the next step starts on a new slope
+        if bp < bps.len() && step.t1 == bps[bp] {
+            // at a sharp input corner: the next step starts on a new slope
             stepper.h = stepper.h.min(H_AFTER_CORNER_S);
         }
         let hit = events::detect(drive, regime, &step, fired);
@@ -415,7 +437,7 @@ pub(crate) fn integrate_run(
             s[lay.pa] = drive.p_min;
         }
     }
-    // Rows beyond the last step can only be the end time itself (already recorded) .
+    // Rows not yet recorded can only lie within `near` of the end: the state is final there.
     while next_out < n_out {
         record(&mut out, t_s[next_out], &s, regime.mode);
         next_out += 1;

@@ -140,30 +140,43 @@ impl<'a> Series<'a> {
     }
 }
 
-/// Rows where the signal's slope changes by a lot: the integrator stops there instead of
-/// stepping across the corner. "A lot" = the corner bends the signal by more than 1e-3 of its
-/// span within one sample interval; smaller corners (noise on a measured input) are left to
-/// the error control.
-pub(crate) fn breakpoints(t: &[f64], v: &[f64]) -> Vec<f64> {
+/// Corners of a signal that is linear between rows.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Corners {
+    /// Rows where the slope changes by a lot: the integrator stops there instead of stepping
+    /// across the corner, and restarts with a small step. "A lot" = the corner bends the signal
+    /// by more than 2 % of its span within one sample interval (a step of the command).
+    pub major: Vec<f64>,
+    /// Whether the signal bends noticeably (by more than 1e-4 of its span) at most rows, as a
+    /// noisy measured input does: then every row is a step end, so that no step straddles a
+    /// corner (stepping over many small corners costs more in rejected steps).
+    pub rough: bool,
+}
+
+pub(crate) fn corners(t: &[f64], v: &[f64]) -> Corners {
     let (lo, hi) = v
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
             (a.min(x), b.max(x))
         });
     let span = hi - lo;
-    let mut out = Vec::new();
+    let mut out = Corners::default();
     if span.is_nan() || span <= 0.0 {
         return out;
     }
-    let thr = 1e-3 * span;
+    let mut minor = 0usize;
     for k in 1..t.len().saturating_sub(1) {
         let (dl, dr) = (t[k] - t[k - 1], t[k + 1] - t[k]);
         let sl = (v[k] - v[k - 1]) / dl;
         let sr = (v[k + 1] - v[k]) / dr;
-        if (sr - sl).abs() * dl.min(dr) > thr {
-            out.push(t[k]);
+        let bend = (sr - sl).abs() * dl.min(dr);
+        if bend > 2e-2 * span {
+            out.major.push(t[k]);
+        } else if bend > 1e-4 * span {
+            minor += 1;
         }
     }
+    out.rough = minor > 20.max(t.len() / 20);
     out
 }
 
@@ -432,6 +445,27 @@ impl<'a> Drive<'a> {
         let k_a = p.k_s * p.l_s * p.l_s + p.chi * (PI * p.d_d * p.d_d / 4.0) * p.l_h * p.k_phi;
         let g_arm = p.k_phi * a_s - p.k_s * p.l_s;
         let (inv_j, inv_ms) = if model == ServovalveModel::TwoStage {
+            for (sym, v) in [
+                ("c_phi", p.c_phi),
+                ("k_s", p.k_s),
+                ("l_s", p.l_s),
+                ("chi", p.chi),
+            ] {
+                non_negative(sym, v)?;
+            }
+            for (sym, v) in [
+                ("d_d", p.d_d),
+                ("l_h", p.l_h),
+                ("k_phi", p.k_phi),
+                ("k_i", p.k_i),
+            ] {
+                finite(sym, v)?;
+            }
+            for (sym, v) in [("c_s", p.c_s), ("F_ts", p.F_ts)] {
+                non_negative(sym, v)?;
+            }
+            positive("xi", p.xi)?;
+            positive("d_s", p.d_s)?;
             (1.0 / positive("J", p.J)?, 1.0 / positive("m_s", p.m_s)?)
         } else {
             (0.0, 0.0)

@@ -1017,3 +1017,34 @@ fn two_stage_defaults_have_the_reduced_gain_and_a_stable_loop() {
     assert!(early > 1e-6, "the release must be visible: {early}");
     assert!(late < 0.25 * early, "no decay: {early} -> {late}");
 }
+
+#[test]
+fn noisy_measured_input_is_followed_without_stalling() {
+    // +-20 mV of amplifier noise on every row: not treated as corners, no step explosion
+    let p = Params::default();
+    let (t, u) = bench_input(MODE_B);
+    let mut rng = crate::rng::Rng::seed(11);
+    let un: Vec<f64> = u.iter().map(|&u| u + rng.range(-0.02, 0.02)).collect();
+    let c = model::corners(&t, &un);
+    assert!(
+        c.major.len() <= 8 && c.rough,
+        "{} major corners",
+        c.major.len()
+    );
+    let c = model::corners(&t, &u);
+    assert!(c.major.len() == 4 && !c.rough, "{:?}", c.major);
+    let o = SimOptions::default();
+    let clean = simulate_lift(&p, EffectSet::NONE, &run(&t, &u, 10e6), &o).unwrap();
+    let noisy = simulate_lift(&p, EffectSet::NONE, &run(&t, &un, 10e6), &o).unwrap();
+    assert!(
+        rms_diff(&clean.y_m, &noisy.y_m) < 20e-6,
+        "{}",
+        rms_diff(&clean.y_m, &noisy.y_m)
+    );
+    // about one step per row, hardly any rejected
+    let (n, c) = (noisy.stats, clean.stats);
+    assert!(
+        n.steps < t.len() + 2 * c.steps && n.rejected < n.steps / 10,
+        "{n:?} vs {c:?}"
+    );
+}
