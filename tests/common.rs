@@ -23,7 +23,11 @@ where
     I: IntoIterator<Item = S>,
     S: AsRef<std::ffi::OsStr>,
 {
-    Command::new(env!("CARGO_BIN_EXE_ehva")).current_dir(root()).args(args).output().expect("run ehva")
+    Command::new(env!("CARGO_BIN_EXE_ehva"))
+        .current_dir(root())
+        .args(args)
+        .output()
+        .expect("run ehva")
 }
 
 pub fn stdout(o: &Output) -> String {

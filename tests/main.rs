@@ -1,3 +1,4 @@
 //! Integration tests: one binary, modules per capability.
-mod common;
 mod cli;
+mod common;
+mod seeds;

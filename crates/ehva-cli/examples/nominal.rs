@@ -61,7 +61,14 @@ fn grid(len_s: f64) -> Vec<f64> {
 /// Zero-order-hold command sampled on the grid.
 fn command(t: &[f64], points: &[(f64, f64)]) -> Vec<f64> {
     t.iter()
-        .map(|&ti| points.iter().rev().find(|(tp, _)| ti >= *tp - 1e-12).map(|p| p.1).unwrap_or(0.0))
+        .map(|&ti| {
+            points
+                .iter()
+                .rev()
+                .find(|(tp, _)| ti >= *tp - 1e-12)
+                .map(|p| p.1)
+                .unwrap_or(0.0)
+        })
         .collect()
 }
 
@@ -82,7 +89,8 @@ fn metrics(p: &Params, t: &[f64], u: &[f64], rpm: Option<f64>) -> Result<LiftMet
         pcyl_pa: None,
         pa0_pa: 0.0,
     };
-    let out = simulate_lift(p, EffectSet::NONE, &run, &SimOptions::default()).map_err(|e| e.to_string())?;
+    let out = simulate_lift(p, EffectSet::NONE, &run, &SimOptions::default())
+        .map_err(|e| e.to_string())?;
     LiftMetrics::from_output(&out, u, rpm).map_err(|e| e.to_string())
 }
 
@@ -136,7 +144,9 @@ impl Problem for Fig7 {
         TARGETS.len()
     }
     fn residuals(&self, theta: &[f64], out: &mut [f64]) -> Result<(), EvalError> {
-        let v = self.values(&self.params(theta)).map_err(EvalError::Failed)?;
+        let v = self
+            .values(&self.params(theta))
+            .map_err(EvalError::Failed)?;
         for (k, (_, target, spread)) in TARGETS.iter().enumerate() {
             out[k] = (v[k] - target) / spread;
         }
@@ -178,20 +188,41 @@ impl Problem for Table2 {
     }
 }
 
-fn lift_dataset(name: &str, title: &str, source: &str, p: &Params, runs: Vec<(String, Vec<f64>, Vec<f64>, BTreeMap<String, f64>)>) -> Dataset {
+fn lift_dataset(
+    name: &str,
+    title: &str,
+    source: &str,
+    p: &Params,
+    runs: Vec<(String, Vec<f64>, Vec<f64>, BTreeMap<String, f64>)>,
+) -> Dataset {
     let mut device = Device::new(DeviceKind::ValveDrive);
-    for s in ["R", "L", "k_x", "x_max", "w_v", "z_v", "A", "m_p", "k", "y_pmax", "D_vs"] {
-        device.params.insert(s.to_string(), p.get(s).expect("symbol"));
+    for s in [
+        "R", "k_x", "x_max", "w_v", "z_v", "A", "m_p", "k", "y_pmax", "D_vs",
+    ] {
+        device
+            .params
+            .insert(s.to_string(), p.get(s).expect("symbol"));
     }
-    device.notes.insert("k".into(), "seed 001 Table 1: 210 N closed, 370 N at 8 mm lift".into());
-    let mut ds = Dataset { meta: Meta::new(name), device, runs: Vec::new() };
+    device.notes.insert(
+        "k".into(),
+        "seed 001 Table 1: 210 N closed, 370 N at 8 mm lift".into(),
+    );
+    let mut ds = Dataset {
+        meta: Meta::new(name),
+        device,
+        runs: Vec::new(),
+    };
     ds.meta.title = Some(title.into());
     ds.meta.source = Some(source.into());
     ds.meta.synthetic = true;
+    ds.meta
+        .extra
+        .insert("inputs_only".into(), toml::Value::Boolean(true));
     for (id, t, u, extra) in runs {
         let table = Table::new().with("t_s", t).with("u_V", u);
         let mut run = Run::new(id, TestKind::LiftTrace, table);
-        run.conditions.insert("supply_pressure_Pa".into(), SUPPLY_PA);
+        run.conditions
+            .insert("supply_pressure_Pa".into(), SUPPLY_PA);
         run.conditions.insert("tank_pressure_Pa".into(), 0.0);
         run.conditions.insert("spring_preload_N".into(), p.F_0);
         for (k, v) in extra {
@@ -224,15 +255,25 @@ fn main() -> Result<()> {
     }
     // Stage 1: seed 000 Fig. 7.
     let free = vec!["L", "V0", "k_v", "K_QT"];
-    let base = Params::default();
-    let fig7 = Fig7 { base: base.clone(), free: free.clone(), t: grid(FIG7_LEN_S) };
+    // Fixed starting values, so the result does not depend on the defaults it produces.
+    let base = Params {
+        L: 0.05,
+        V0: 2e-6,
+        k_v: 1e-12,
+        K_QT: 6e-4,
+        ..Params::default()
+    };
+    let fig7 = Fig7 {
+        base: base.clone(),
+        free: free.clone(),
+        t: grid(FIG7_LEN_S),
+    };
     let bounds: BTreeMap<&str, (f64, f64)> = [
         ("L", (0.005, 2.0)),
         ("V0", (5e-7, 1e-5)),
         ("k_v", (1e-14, 1e-9)),
         ("C", (0.1, 500.0)),
         ("K_QT", (1e-4, 3e-3)),
-
     ]
     .into_iter()
     .collect();
@@ -251,17 +292,26 @@ fn main() -> Result<()> {
             seed: 20261213,
             ..Default::default()
         }),
-        profile: ehva_estimate::profile::ProfileOptions { enabled: false, ..Default::default() },
+        profile: ehva_estimate::profile::ProfileOptions {
+            enabled: false,
+            ..Default::default()
+        },
         ..Default::default()
     };
     let fit = ehva_estimate::fit::fit(&fig7, &set, &opts)?;
     let theta: Vec<f64> = free.iter().map(|s| fit.parameters[*s]).collect();
     let p1 = fig7.params(&theta);
     let v = fig7.values(&p1).map_err(anyhow::Error::msg)?;
-    eprintln!("stage 1: cost {:.3e}, converged {}, {} iterations", fit.cost, fit.converged, fit.iterations);
+    eprintln!(
+        "stage 1: cost {:.3e}, converged {}, {} iterations",
+        fit.cost, fit.converged, fit.iterations
+    );
 
     // Stage 2: seed 001 Table 2.
-    let t2 = Table2 { p: p1.clone(), t: grid(0.040) };
+    let t2 = Table2 {
+        p: p1.clone(),
+        t: grid(0.040),
+    };
     let set2 = ParamSet::new(vec![ParamSpec::bounded("t_0", 0.008, 0.002, 0.02)])?;
     // The command is sampled every 20 us, so the angle-cross-section is a staircase in t_0:
     // difference over several samples.
@@ -284,7 +334,7 @@ fn main() -> Result<()> {
     std::fs::create_dir_all(&out_dir)?;
     let mut toml_text = String::from(
         "# Nominal parameters fitted to MODEL.md 3.3 by `cargo run --release -p ehva-cli --example nominal`.\n\
-         # ehva_sim::Params::default() carries exactly these values (tests/nominal.rs checks it).\n",
+         # ehva_sim::Params::default() carries exactly these values (tests/seeds.rs checks it).\n",
     );
     for (k, val) in &nominal {
         toml_text.push_str(&format!("{k} = {val:?}\n"));
@@ -296,7 +346,11 @@ fn main() -> Result<()> {
     md.push_str("## Stage 1: seed 000 Fig. 7 (10 MPa, 210 N)\n\n| parameter | fitted | bounds |\n|---|---|---|\n");
     for s in &free {
         let (lo, hi) = bounds[s];
-        md.push_str(&format!("| `{s}` | {:.4e} {} | {lo:e} .. {hi:e} |\n", p1.get(s).unwrap(), Params::unit(s).unwrap_or("")));
+        md.push_str(&format!(
+            "| `{s}` | {:.4e} {} | {lo:e} .. {hi:e} |\n",
+            p1.get(s).unwrap(),
+            Params::unit(s).unwrap_or("")
+        ));
     }
     md.push_str(&format!(
         "\nLM: cost {:.3e} (sum of squared weighted residuals), converged {}, {} iterations.\n\n| figure | target | simulated |\n|---|---|---|\n",

@@ -15,7 +15,9 @@ use crate::{paramfile, InputError, ModelArgs, SimulateArgs};
 /// Loads a dataset, checking `[device]` symbols against MODEL.md section 5.
 pub fn load_dataset(dir: &Path) -> Result<(Dataset, ehva_data::LoadReport)> {
     let known = |s: &str| Params::is_symbol(s);
-    let opts = ehva_data::LoadOptions { known_param: Some(&known) };
+    let opts = ehva_data::LoadOptions {
+        known_param: Some(&known),
+    };
     Ok(ehva_data::load_with(dir, &opts)?)
 }
 
@@ -37,7 +39,11 @@ pub fn build_model(args: &ModelArgs, ds: &Dataset) -> Result<(Model, Vec<String>
     let effects = EffectSet::parse_list(&args.effects)?;
     let is_drive = ds.device.kind == ehva_data::DeviceKind::ValveDrive;
     for e in effects.iter() {
-        let ok = if is_drive { e.domain().dynamic() } else { e.domain().static_() };
+        let ok = if is_drive {
+            e.domain().dynamic()
+        } else {
+            e.domain().static_()
+        };
         if !ok {
             return Err(InputError(format!(
                 "effect `{e}` does not apply to a {} dataset (it is a {} effect; see `ehva effects`)",
@@ -83,7 +89,10 @@ pub fn simulated_dataset(ds: &Dataset, preds: &[Prediction], source: &str) -> Da
     let mut out = ds.clone();
     out.meta.synthetic = true;
     out.meta.source = Some(source.to_string());
-    out.meta.title = Some(format!("Simulated: {}", ds.meta.title.as_deref().unwrap_or(&ds.meta.name)));
+    out.meta.title = Some(format!(
+        "Simulated: {}",
+        ds.meta.title.as_deref().unwrap_or(&ds.meta.name)
+    ));
     for (run, pred) in out.runs.iter_mut().zip(preds) {
         let input_col = run.input().map(|(k, _)| k.column());
         let mut table = Table::new();
@@ -140,13 +149,17 @@ fn run_metrics(ds: &Dataset, preds: &[Prediction], rpm_default: Option<f64>) -> 
 }
 
 fn fmt_opt(v: Option<f64>, scale: f64, prec: usize) -> String {
-    v.map(|x| format!("{:.*}", prec, x * scale)).unwrap_or_else(|| "-".into())
+    v.map(|x| format!("{:.*}", prec, x * scale))
+        .unwrap_or_else(|| "-".into())
 }
 
 pub fn simulate(a: &SimulateArgs) -> Result<i32> {
     if let Some(rpm) = a.engine_speed_rpm {
         if !(rpm.is_finite() && rpm > 0.0) {
-            return Err(InputError(format!("--engine-speed-rpm {rpm} must be a positive number")).into());
+            return Err(InputError(format!(
+                "--engine-speed-rpm {rpm} must be a positive number"
+            ))
+            .into());
         }
     }
     let (ds, _) = load_dataset(&a.dir)?;
@@ -161,7 +174,11 @@ pub fn simulate(a: &SimulateArgs) -> Result<i32> {
         "ehva simulate of dataset `{}` ({} runs){}",
         ds.meta.name,
         ds.runs.len(),
-        if model.servovalve == ServovalveModel::TwoStage { ", two-stage servovalve" } else { "" }
+        if model.servovalve == ServovalveModel::TwoStage {
+            ", two-stage servovalve"
+        } else {
+            ""
+        }
     );
     let sim = simulated_dataset(&ds, &preds, &source);
     let metrics = json!({
@@ -171,11 +188,19 @@ pub fn simulate(a: &SimulateArgs) -> Result<i32> {
     });
     crate::outdir::write_atomically(&a.out, |dir| {
         ehva_data::write(&sim, dir)?;
-        std::fs::write(dir.join("metrics.json"), serde_json::to_string_pretty(&metrics)? + "\n")?;
+        std::fs::write(
+            dir.join("metrics.json"),
+            serde_json::to_string_pretty(&metrics)? + "\n",
+        )?;
         Ok(())
     })?;
     // Readable summary on stdout.
-    println!("simulated {} runs of {} -> {}", ds.runs.len(), ds.meta.name, a.out.display());
+    println!(
+        "simulated {} runs of {} -> {}",
+        ds.runs.len(),
+        ds.meta.name,
+        a.out.display()
+    );
     let runs = metrics["runs"].as_object().cloned().unwrap_or_default();
     if !runs.is_empty() {
         println!(
@@ -201,8 +226,17 @@ pub fn simulate(a: &SimulateArgs) -> Result<i32> {
         if let Prediction::Static(_) = pred {
             let ch = runmodel::model_channels(run.test)[0];
             let sim = pred.channel(ch).unwrap_or(&[]);
-            let (lo, hi) = sim.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));
-            println!("{:<22} {} {} rows, {ch} from {lo:.4e} to {hi:.4e}", run.id, run.test, sim.len());
+            let (lo, hi) = sim
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
+                    (l.min(*v), h.max(*v))
+                });
+            println!(
+                "{:<22} {} {} rows, {ch} from {lo:.4e} to {hi:.4e}",
+                run.id,
+                run.test,
+                sim.len()
+            );
         }
     }
     Ok(0)
@@ -241,7 +275,13 @@ pub fn params() -> Result<i32> {
     println!("Parameter symbols (MODEL.md section 5), SI units, with the workbench defaults.\n");
     for p in ehva_sim::SYMBOLS {
         let v = d.get(p.symbol).unwrap_or(f64::NAN);
-        println!("{:<7} {:>14} {:<16} {}", p.symbol, format!("{v:e}"), p.unit, p.meaning());
+        println!(
+            "{:<7} {:>14} {:<16} {}",
+            p.symbol,
+            format!("{v:e}"),
+            p.unit,
+            p.meaning()
+        );
     }
     Ok(0)
 }

@@ -9,7 +9,13 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 
 /// Marker files that identify a folder as ehva output (safe to replace).
-const MARKERS: &[&str] = &["dataset.toml", "index.html", "fit.json", "metrics.json", "summary.md"];
+const MARKERS: &[&str] = &[
+    "dataset.toml",
+    "index.html",
+    "fit.json",
+    "metrics.json",
+    "summary.md",
+];
 
 /// Runs `fill(staging)` and moves the staging folder to `target` on success.
 pub fn write_atomically<F>(target: &Path, fill: F) -> Result<()>
@@ -18,7 +24,9 @@ where
 {
     if target.exists() {
         let is_ours = target.is_dir()
-            && (std::fs::read_dir(target).map(|mut d| d.next().is_none()).unwrap_or(false)
+            && (std::fs::read_dir(target)
+                .map(|mut d| d.next().is_none())
+                .unwrap_or(false)
                 || MARKERS.iter().any(|m| target.join(m).exists()));
         if !is_ours {
             bail!(crate::InputError(format!(
@@ -31,24 +39,31 @@ where
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    std::fs::create_dir_all(&parent).with_context(|| format!("{}: cannot create", parent.display()))?;
-    let name = target.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
+    std::fs::create_dir_all(&parent)
+        .with_context(|| format!("{}: cannot create", parent.display()))?;
+    let name = target
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".into());
     let staging = parent.join(format!(".{name}.staging-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&staging);
-    std::fs::create_dir_all(&staging).with_context(|| format!("{}: cannot create", staging.display()))?;
+    std::fs::create_dir_all(&staging)
+        .with_context(|| format!("{}: cannot create", staging.display()))?;
     if let Err(e) = fill(&staging) {
         let _ = std::fs::remove_dir_all(&staging);
         return Err(e);
     }
     let old = parent.join(format!(".{name}.old-{}", std::process::id()));
     if target.exists() {
-        std::fs::rename(target, &old).with_context(|| format!("{}: cannot move aside", target.display()))?;
+        std::fs::rename(target, &old)
+            .with_context(|| format!("{}: cannot move aside", target.display()))?;
     }
     if let Err(e) = std::fs::rename(&staging, target) {
         if old.exists() {
             let _ = std::fs::rename(&old, target);
         }
-        return Err(e).with_context(|| format!("{}: cannot move output into place", target.display()));
+        return Err(e)
+            .with_context(|| format!("{}: cannot move output into place", target.display()));
     }
     let _ = std::fs::remove_dir_all(&old);
     Ok(())
@@ -60,8 +75,12 @@ pub fn write_file_atomically(path: &Path, contents: &[u8]) -> Result<()> {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    std::fs::create_dir_all(&parent).with_context(|| format!("{}: cannot create", parent.display()))?;
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    std::fs::create_dir_all(&parent)
+        .with_context(|| format!("{}: cannot create", parent.display()))?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
     std::fs::write(&tmp, contents).with_context(|| format!("{}: cannot write", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))?;
@@ -88,9 +107,15 @@ mod tests {
             bail!("boom")
         });
         assert!(r.is_err());
-        assert_eq!(std::fs::read_to_string(out.join("dataset.toml")).unwrap(), "v1");
+        assert_eq!(
+            std::fs::read_to_string(out.join("dataset.toml")).unwrap(),
+            "v1"
+        );
         write_atomically(&out, |d| Ok(std::fs::write(d.join("dataset.toml"), "v3")?)).unwrap();
-        assert_eq!(std::fs::read_to_string(out.join("dataset.toml")).unwrap(), "v3");
+        assert_eq!(
+            std::fs::read_to_string(out.join("dataset.toml")).unwrap(),
+            "v3"
+        );
         let leftovers: Vec<_> = std::fs::read_dir(&root).unwrap().collect();
         assert_eq!(leftovers.len(), 1, "no staging folders left behind");
         let _ = std::fs::remove_dir_all(&root);

@@ -10,18 +10,27 @@ use ehva_sim::Params;
 #[derive(Debug, thiserror::Error)]
 pub enum ParamFileError {
     #[error("{path}: cannot read: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{path}: not valid TOML: {message}")]
     Toml { path: String, message: String },
     #[error("{path}: key `{key}`: {message}")]
-    Key { path: String, key: String, message: String },
+    Key {
+        path: String,
+        key: String,
+        message: String,
+    },
 }
 
 /// Reads `symbol = value` pairs, in file order of the symbols (sorted), checking each symbol.
 pub fn read(path: &Path) -> Result<BTreeMap<String, f64>, ParamFileError> {
     let p = path.display().to_string();
-    let text = std::fs::read_to_string(path)
-        .map_err(|source| ParamFileError::Io { path: p.clone(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ParamFileError::Io {
+        path: p.clone(),
+        source,
+    })?;
     parse(&text, &p)
 }
 
@@ -53,7 +62,9 @@ pub fn parse(text: &str, origin: &str) -> Result<BTreeMap<String, f64>, ParamFil
                 path: origin.to_string(),
                 message: format!(
                     "not a MODEL.md section 5 symbol (run `ehva params` for the list){}",
-                    suggest(&key).map(|s| format!("; did you mean `{s}`?")).unwrap_or_default()
+                    suggest(&key)
+                        .map(|s| format!("; did you mean `{s}`?"))
+                        .unwrap_or_default()
                 ),
                 key,
             });
@@ -73,7 +84,9 @@ pub fn parse(text: &str, origin: &str) -> Result<BTreeMap<String, f64>, ParamFil
 /// Applies pairs to a parameter set (symbols were checked on read).
 pub fn apply(params: &mut Params, pairs: &BTreeMap<String, f64>) {
     for (k, v) in pairs {
-        params.set(k, *v).expect("symbols and values checked on read");
+        params
+            .set(k, *v)
+            .expect("symbols and values checked on read");
     }
 }
 
@@ -120,7 +133,11 @@ mod tests {
 
     #[test]
     fn parses_flat_symbols_and_skips_tables() {
-        let m = parse("k = 20000\nF_0 = 210.5\nk_st = \"inf\"\n[stderr]\nk = 3.0\n", "p.toml").unwrap();
+        let m = parse(
+            "k = 20000\nF_0 = 210.5\nk_st = \"inf\"\n[stderr]\nk = 3.0\n",
+            "p.toml",
+        )
+        .unwrap();
         assert_eq!(m["k"], 20000.0);
         assert_eq!(m["F_0"], 210.5);
         assert!(m["k_st"].is_infinite());
@@ -130,7 +147,10 @@ mod tests {
     #[test]
     fn unknown_symbol_names_file_key_and_suggests() {
         let e = parse("f_0 = 1.0\n", "my.toml").unwrap_err().to_string();
-        assert!(e.contains("my.toml") && e.contains("f_0") && e.contains("F_0"), "{e}");
+        assert!(
+            e.contains("my.toml") && e.contains("f_0") && e.contains("F_0"),
+            "{e}"
+        );
         let e = parse("k = \"x\"\n", "my.toml").unwrap_err().to_string();
         assert!(e.contains("expected a number"), "{e}");
         let e = parse("k = = 1\n", "my.toml").unwrap_err().to_string();

@@ -36,6 +36,10 @@
 //! - A run left with no data rows is an error; so is a duplicate column after conversion
 //!   (`y_mm` and `y_m` in one file).
 //! - The reader stops at the first error.
+//! - Extension: a dataset may declare itself an input set with the top-level key
+//!   `inputs_only = true` (the seed figure inputs that `ehva simulate` drives the model with).
+//!   Its runs may then leave out the measured columns ([`TestKind::measured_columns`]); every
+//!   other rule holds. Fitting refuses such a dataset.
 
 pub mod error;
 pub mod model;

@@ -69,6 +69,15 @@ pub struct Meta {
 }
 
 impl Meta {
+    /// Whether the dataset declares itself an input set (top-level `inputs_only = true`):
+    /// measured columns are then optional (DATA.md extension; see the crate docs).
+    pub fn inputs_only(&self) -> bool {
+        matches!(
+            self.extra.get("inputs_only"),
+            Some(toml::Value::Boolean(true))
+        )
+    }
+
     /// Metadata with the current format and nothing else.
     pub fn new(name: impl Into<String>) -> Self {
         Meta {
@@ -218,6 +227,16 @@ impl TestKind {
             TestKind::BlockedLoadPressure => &["pl_Pa"],
             TestKind::PressureFlow => &["dp_Pa", "q_m3s"],
             TestKind::LiftTrace => &["t_s", "y_m"],
+        }
+    }
+
+    /// The measured channels among [`TestKind::required_columns`]: what a fit compares. A dataset
+    /// that declares `inputs_only = true` (input sets for `ehva simulate`) may leave them out.
+    pub fn measured_columns(self) -> &'static [&'static str] {
+        match self {
+            TestKind::NoLoadFlow | TestKind::InternalLeakage | TestKind::PressureFlow => &["q_m3s"],
+            TestKind::BlockedLoadPressure => &["pl_Pa"],
+            TestKind::LiftTrace => &["y_m"],
         }
     }
 

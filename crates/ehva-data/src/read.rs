@@ -63,7 +63,8 @@ pub fn load_with(
     let mut reports = Vec::with_capacity(heads.len());
     for head in heads {
         let csv_path = dir.join(head.run.file_path());
-        let (table, rows_read, skipped) = read_csv(&csv_path, &toml_path, &head.run)?;
+        let (table, rows_read, skipped) =
+            read_csv(&csv_path, &toml_path, &head.run, meta.inputs_only())?;
         let mut conversions = head.conversions;
         for c in &table.columns {
             if let Some(conv) = &c.conversion {
@@ -159,9 +160,17 @@ fn line_col(text: &str, byte: usize) -> (usize, usize) {
     (line, column)
 }
 
+/// Values quoted in messages are cut to 40 characters.
+fn clip(s: &str) -> String {
+    match s.char_indices().nth(40) {
+        Some((i, _)) => format!("{}...", &s[..i]),
+        None => s.to_string(),
+    }
+}
+
 fn type_of(v: &toml::Value) -> String {
     match v {
-        toml::Value::String(s) => format!("a string {s:?}"),
+        toml::Value::String(s) => format!("a string {:?}", clip(s)),
         toml::Value::Integer(i) => format!("an integer {i}"),
         toml::Value::Float(x) => format!("a float {x}"),
         toml::Value::Boolean(b) => format!("a boolean {b}"),
@@ -234,7 +243,7 @@ fn read_toml(
             return Err(DataError::UnknownFormat {
                 path: p(),
                 found: match other {
-                    toml::Value::String(s) => format!("{s:?}"),
+                    toml::Value::String(s) => format!("{:?}", clip(s)),
                     v => type_of(v),
                 },
             })
@@ -707,6 +716,7 @@ fn read_csv(
     path: &Path,
     toml_path: &Path,
     run: &Run,
+    inputs_only: bool,
 ) -> Result<(Table, usize, Vec<Skipped>), DataError> {
     let p = || path.to_path_buf();
     let bytes = match fs::read(path) {
@@ -822,6 +832,9 @@ fn read_csv(
     };
     let mut required = Vec::new();
     for c in run.test.required_columns() {
+        if inputs_only && run.test.measured_columns().contains(c) {
+            continue;
+        }
         required.push(index(c).ok_or_else(|| missing_col(c))?);
     }
     if run.test.needs_input_column() {
@@ -850,7 +863,7 @@ fn read_csv(
         for (j, raw) in rec.iter().enumerate() {
             row[j] = parse_field(raw, factors[j]).map_err(|e| {
                 let column = columns[j].source_name.clone();
-                let value = String::from_utf8_lossy(raw).trim().to_string();
+                let value = clip(String::from_utf8_lossy(raw).trim());
                 match e {
                     FieldError::NotANumber => DataError::NotANumber {
                         path: p(),

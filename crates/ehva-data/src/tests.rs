@@ -1013,6 +1013,15 @@ fn error_csv_shapes() {
         msg(&d),
         "D/runs/a.csv: header: q_m3s and q_lpm both give q_m3s"
     );
+    let long = "x".repeat(1000);
+    let d = one_run(&format!("i_A,q_m3s\n1,{long}\n"));
+    assert_eq!(
+        msg(&d),
+        format!(
+            "D/runs/a.csv: row 2, column q_m3s: \"{}...\" is not a number",
+            &long[..40]
+        )
+    );
     let d = one_run("i_A,q_m3s,comment\n1,2,hello\n");
     assert_eq!(
         msg(&d),
@@ -1058,4 +1067,29 @@ fn known_param_hook_rejects_unknown_symbols() {
     )
     .is_ok());
     assert!(load(d.path()).is_ok());
+}
+
+#[test]
+fn inputs_only_datasets_may_omit_measured_columns() {
+    let toml = |flag: &str| {
+        format!(
+            "format = \"ehva-dataset/1\"\nname = \"inputs\"\n{flag}\n[device]\nkind = \"valve_drive\"\n\n\
+             [[run]]\nid = \"a\"\ntest = \"lift_trace\"\nsupply_pressure_Pa = 1e7\nspring_preload_N = 210.0\n"
+        )
+    };
+    let csv = "t_s,u_V\n0,0\n0.001,10\n";
+    // Without the declaration a lift trace needs y_m (DATA.md table).
+    let strict = with_toml(&toml(""), &[("runs/a.csv", csv)]);
+    assert!(matches!(err_of(&strict), DataError::MissingColumn { .. }), "{}", msg(&strict));
+    let d = with_toml(&toml("inputs_only = true"), &[("runs/a.csv", csv)]);
+    let (ds, _) = load(d.path()).unwrap();
+    assert!(ds.meta.inputs_only());
+    assert!(ds.runs[0].table.get("y_m").is_none());
+    // The input stays required.
+    let no_input = with_toml(&toml("inputs_only = true"), &[("runs/a.csv", "t_s\n0\n0.001\n")]);
+    assert!(matches!(err_of(&no_input), DataError::MissingColumn { .. }));
+    // And it round-trips.
+    let out = d.path().join("copy");
+    write(&ds, &out).unwrap();
+    assert_eq!(load(&out).unwrap().0, ds);
 }

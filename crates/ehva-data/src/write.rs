@@ -177,12 +177,12 @@ fn check(ds: &Dataset, dir: &Path) -> Result<(), DataError> {
                 return Err(w(format!("extra key {k} holds a non-finite number")));
             }
         }
-        check_table(r).map_err(w)?;
+        check_table(r, ds.meta.inputs_only()).map_err(w)?;
     }
     Ok(())
 }
 
-fn check_table(r: &Run) -> Result<(), String> {
+fn check_table(r: &Run, inputs_only: bool) -> Result<(), String> {
     let n = r.table.n_rows();
     if n == 0 {
         return Err("the table has no rows".into());
@@ -207,6 +207,9 @@ fn check_table(r: &Run) -> Result<(), String> {
         }
     }
     let mut required: Vec<&str> = r.test.required_columns().to_vec();
+    if inputs_only {
+        required.retain(|c| !r.test.measured_columns().contains(c));
+    }
     if r.test.needs_input_column() {
         if let Some((kind, _)) = r.input() {
             required.push(kind.column());

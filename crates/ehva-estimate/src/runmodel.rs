@@ -26,7 +26,12 @@ pub struct Model {
 
 impl Model {
     pub fn new(params: Params, effects: EffectSet) -> Self {
-        Model { params, effects, servovalve: ServovalveModel::Reduced, sim: SimOptions::default() }
+        Model {
+            params,
+            effects,
+            servovalve: ServovalveModel::Reduced,
+            sim: SimOptions::default(),
+        }
     }
 }
 
@@ -38,7 +43,11 @@ pub enum ModelError {
     #[error("run `{run}`: {message}")]
     Run { run: String, message: String },
     #[error("dataset `{dataset}`, [device] `{symbol}`: {source}")]
-    Device { dataset: String, symbol: String, source: SimError },
+    Device {
+        dataset: String,
+        symbol: String,
+        source: SimError,
+    },
 }
 
 impl ModelError {
@@ -68,8 +77,13 @@ pub fn device_params(ds: &Dataset, base: &Params) -> Result<Params, ModelError> 
 /// The per-run overrides of `[run.params]` (symbol = number), checked.
 pub fn run_overrides(run: &Run) -> Result<BTreeMap<String, f64>, ModelError> {
     let mut out = BTreeMap::new();
-    let Some(v) = run.extra.get("params") else { return Ok(out) };
-    let bad = |message: String| ModelError::Run { run: run.id.clone(), message };
+    let Some(v) = run.extra.get("params") else {
+        return Ok(out);
+    };
+    let bad = |message: String| ModelError::Run {
+        run: run.id.clone(),
+        message,
+    };
     let table = v
         .as_table()
         .ok_or_else(|| bad("`params` must be a table of `symbol = value`".into()))?;
@@ -79,7 +93,9 @@ pub fn run_overrides(run: &Run) -> Result<BTreeMap<String, f64>, ModelError> {
             .or_else(|| v.as_integer().map(|i| i as f64))
             .ok_or_else(|| bad(format!("[run.params] `{k}` is not a number")))?;
         if !Params::is_symbol(k) {
-            return Err(bad(format!("[run.params] `{k}` is not a MODEL.md section 5 symbol")));
+            return Err(bad(format!(
+                "[run.params] `{k}` is not a MODEL.md section 5 symbol"
+            )));
         }
         out.insert(k.clone(), x);
     }
@@ -93,7 +109,10 @@ pub fn run_params(p: &Params, run: &Run) -> Result<Params, ModelError> {
         q.F_0 = f0;
     }
     for (k, v) in run_overrides(run)? {
-        q.set(&k, v).map_err(|source| ModelError::Sim { run: run.id.clone(), source })?;
+        q.set(&k, v).map_err(|source| ModelError::Sim {
+            run: run.id.clone(),
+            source,
+        })?;
     }
     Ok(q)
 }
@@ -143,7 +162,11 @@ pub fn fitted_channels(run: &Run) -> Vec<&'static str> {
         .iter()
         .copied()
         .filter(|c| Some(*c) != input)
-        .filter(|c| run.table.get(c).is_some_and(|v| v.iter().any(|x| x.is_finite())))
+        .filter(|c| {
+            run.table
+                .get(c)
+                .is_some_and(|v| v.iter().any(|x| x.is_finite()))
+        })
         .collect()
 }
 
@@ -157,14 +180,33 @@ fn valve_kind(kind: DeviceKind) -> Option<ValveKind> {
 
 /// Simulates one run of a dataset of device kind `kind`. `p` are the run's parameters
 /// ([`run_params`]).
-pub fn predict(model: &Model, p: &Params, kind: DeviceKind, run: &Run) -> Result<Prediction, ModelError> {
-    let bad = |message: String| ModelError::Run { run: run.id.clone(), message };
-    let sim_err = |source: SimError| ModelError::Sim { run: run.id.clone(), source };
-    let supply = run.supply_pressure_pa().unwrap_or(0.0);
+pub fn predict(
+    model: &Model,
+    p: &Params,
+    kind: DeviceKind,
+    run: &Run,
+) -> Result<Prediction, ModelError> {
+    let bad = |message: String| ModelError::Run {
+        run: run.id.clone(),
+        message,
+    };
+    let sim_err = |source: SimError| ModelError::Sim {
+        run: run.id.clone(),
+        source,
+    };
+    // DATA.md requires the supply for every test but pressure_flow; there the physics still
+    // needs it (the absolute pressure level of leaking edges), so it is required here too.
+    let supply = run
+        .supply_pressure_pa()
+        .ok_or_else(|| bad("the model needs `supply_pressure_Pa` for this run".into()))?;
     let tank = run.tank_pressure_pa().unwrap_or(0.0);
     if run.test == TestKind::LiftTrace {
-        let t_s = run.t_s().ok_or_else(|| bad("a lift trace needs a `t_s` column".into()))?;
-        let (ik, u) = run.input().ok_or_else(|| bad("no input column (`u_V` or `i_A`)".into()))?;
+        let t_s = run
+            .t_s()
+            .ok_or_else(|| bad("a lift trace needs a `t_s` column".into()))?;
+        let (ik, u) = run
+            .input()
+            .ok_or_else(|| bad("no input column (`u_V` or `i_A`)".into()))?;
         let input = match ik {
             InputKind::Voltage => Input::Voltage(u),
             InputKind::Current => Input::Current(u),
@@ -175,10 +217,11 @@ pub fn predict(model: &Model, p: &Params, kind: DeviceKind, run: &Run) -> Result
             .get("pA_Pa")
             .and_then(|v| v.iter().copied().find(|x| x.is_finite()))
             .unwrap_or(0.0);
-        let pcyl: Option<Vec<f64>> = run
-            .table
-            .get("pcyl_Pa")
-            .map(|v| v.iter().map(|x| if x.is_finite() { *x } else { 0.0 }).collect());
+        let pcyl: Option<Vec<f64>> = run.table.get("pcyl_Pa").map(|v| {
+            v.iter()
+                .map(|x| if x.is_finite() { *x } else { 0.0 })
+                .collect()
+        });
         let lr = LiftRun {
             t_s,
             input,
@@ -188,12 +231,13 @@ pub fn predict(model: &Model, p: &Params, kind: DeviceKind, run: &Run) -> Result
             pcyl_pa: pcyl.as_deref(),
             pa0_pa: pa0,
         };
-        let mut opts = model.sim.clone();
+        let mut opts = model.sim;
         opts.servovalve = model.servovalve;
         let out = ehva_sim::drive::simulate_lift(p, model.effects, &lr, &opts).map_err(sim_err)?;
         return Ok(Prediction::Lift(out));
     }
-    let valve = valve_kind(kind).ok_or_else(|| bad(format!("test `{}` needs a servovalve", run.test)))?;
+    let valve =
+        valve_kind(kind).ok_or_else(|| bad(format!("test `{}` needs a servovalve", run.test)))?;
     let test = match run.test {
         TestKind::NoLoadFlow => StaticTest::NoLoadFlow {
             edge: match valve {
@@ -221,7 +265,9 @@ pub fn predict(model: &Model, p: &Params, kind: DeviceKind, run: &Run) -> Result
             InputKind::Current => Input::Current(&fixed),
         }
     } else {
-        let (ik, u) = run.input().ok_or_else(|| bad("no input column (`u_V` or `i_A`)".into()))?;
+        let (ik, u) = run
+            .input()
+            .ok_or_else(|| bad("no input column (`u_V` or `i_A`)".into()))?;
         match ik {
             InputKind::Voltage => Input::Voltage(u),
             InputKind::Current => Input::Current(u),

@@ -82,7 +82,7 @@ params! {
     /// coil resistance
     R: "Ohm" = 100.0;
     /// coil inductance
-    L: "H" = 0.05;
+    L: "H" = 0.16011000475379825;
     // --- 1.2 reduced servovalve
     /// spool gain
     k_x: "m/A" = 0.0025;
@@ -98,7 +98,7 @@ params! {
     /// flow coefficient of the 3-way inlet edge PA
     K_QS: "m^2/(s Pa^0.5)" = 6.0e-4;
     /// flow coefficient of the 3-way return edge AT
-    K_QT: "m^2/(s Pa^0.5)" = 6.0e-4;
+    K_QT: "m^2/(s Pa^0.5)" = 0.0007039358477464641;
     /// lap of the 3-way inlet edge (positive = overlap)
     x0S: "m" = 3.0e-5;
     /// lap of the 3-way return edge (positive = overlap)
@@ -130,11 +130,11 @@ params! {
     p_num: "Pa" = 1.0e3;
     // --- 3.1 chamber
     /// dead volume of the actuator chamber
-    V0: "m^3" = 2.0e-6;
+    V0: "m^3" = 9.999978585082317e-6;
     /// oil bulk modulus
     E: "Pa" = 1.4e9;
     /// chamber leakage coefficient
-    k_v: "m^3/(s Pa)" = 1.0e-12;
+    k_v: "m^3/(s Pa)" = 1.8910064508240246e-12;
     /// vapour floor of the chamber pressure
     p_min: "Pa" = -0.09e6;
     // --- 3.2 valve and piston

@@ -199,7 +199,13 @@ fn halving_the_tolerance_moves_the_lift_less_than_half_a_micron() {
 
 /// A mid-range, non-null value for every dynamic effect (bench-like magnitudes).
 fn with_all_effects() -> (Params, EffectSet) {
+    // The bench-lift drive (faster coil and chamber than the nominal seed drive), so that mode
+    // A closes within the 60 ms trace with every effect on.
     let p = Params {
+        L: 0.05,
+        V0: 2e-6,
+        k_v: 1e-12,
+        K_QT: 6e-4,
         R_s: 1e10,
         C_s: 1e-12,
         a: 0.01,
@@ -620,10 +626,11 @@ fn current_input_skips_the_coil() {
     )
     .unwrap();
     assert_eq!(cur.i_a, i);
-    // without the L/R = 0.5 ms lag the valve opens earlier, by about that lag
+    // without the L/R lag the valve opens earlier, by about that lag
+    let lag = p.L / p.R;
     let d = volt.first_event(EventKind::Opening).unwrap().t_s
         - cur.first_event(EventKind::Opening).unwrap().t_s;
-    assert!(d > 0.3e-3 && d < 0.7e-3, "{d}");
+    assert!(d > 0.6 * lag && d < 1.4 * lag, "{d} against L/R = {lag}");
 }
 
 #[test]
