@@ -188,13 +188,10 @@ impl Problem for Table2 {
     }
 }
 
-fn lift_dataset(
-    name: &str,
-    title: &str,
-    source: &str,
-    p: &Params,
-    runs: Vec<(String, Vec<f64>, Vec<f64>, BTreeMap<String, f64>)>,
-) -> Dataset {
+/// Run id, time grid, input, extra conditions (`params.<symbol>` goes to `[run.params]`).
+type RunSpec = (String, Vec<f64>, Vec<f64>, BTreeMap<String, f64>);
+
+fn lift_dataset(name: &str, title: &str, source: &str, p: &Params, runs: Vec<RunSpec>) -> Dataset {
     let mut device = Device::new(DeviceKind::ValveDrive);
     for s in [
         "R", "k_x", "x_max", "w_v", "z_v", "A", "m_p", "k", "y_pmax", "D_vs",

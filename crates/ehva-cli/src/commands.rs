@@ -27,7 +27,14 @@ pub fn validate(dir: &Path) -> Result<i32> {
     // The model must be able to drive every run: catch what DATA.md allows but the physics
     // cannot use (a [run.params] key that is not a symbol, say) here, not in the middle of a fit.
     for run in &ds.runs {
-        runmodel::run_overrides(run)?;
+        let o = runmodel::run_overrides(run)?;
+        if !o.is_empty() {
+            let list: Vec<String> = o.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            println!("  {}: [run.params] {}", run.id, list.join(" "));
+        }
+    }
+    if ds.meta.inputs_only() {
+        println!("inputs only: no measured columns required (for `ehva simulate`, not for fitting)");
     }
     println!("ok: {} is a valid ehva-dataset/1 dataset", dir.display());
     Ok(0)

@@ -1080,13 +1080,20 @@ fn inputs_only_datasets_may_omit_measured_columns() {
     let csv = "t_s,u_V\n0,0\n0.001,10\n";
     // Without the declaration a lift trace needs y_m (DATA.md table).
     let strict = with_toml(&toml(""), &[("runs/a.csv", csv)]);
-    assert!(matches!(err_of(&strict), DataError::MissingColumn { .. }), "{}", msg(&strict));
+    assert!(
+        matches!(err_of(&strict), DataError::MissingColumn { .. }),
+        "{}",
+        msg(&strict)
+    );
     let d = with_toml(&toml("inputs_only = true"), &[("runs/a.csv", csv)]);
     let (ds, _) = load(d.path()).unwrap();
     assert!(ds.meta.inputs_only());
     assert!(ds.runs[0].table.get("y_m").is_none());
     // The input stays required.
-    let no_input = with_toml(&toml("inputs_only = true"), &[("runs/a.csv", "t_s\n0\n0.001\n")]);
+    let no_input = with_toml(
+        &toml("inputs_only = true"),
+        &[("runs/a.csv", "t_s\n0\n0.001\n")],
+    );
     assert!(matches!(err_of(&no_input), DataError::MissingColumn { .. }));
     // And it round-trips.
     let out = d.path().join("copy");

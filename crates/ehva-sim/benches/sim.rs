@@ -154,23 +154,79 @@ fn statics_section() {
     let u: Vec<f64> = (0..801).map(|k| -10.0 + 0.025 * k as f64).collect();
     let t: Vec<f64> = (0..801).map(|k| k as f64 * 0.01).collect();
     let i: Vec<f64> = u.iter().map(|v| v * 0.0025).collect();
-    let p = Params { c_r: 3e-6, p_c0: 1e5, kappa: 2e-8, R_q: 1e12, h: 2e-4, tau_m: 0.05, G_p: 1e-10, ..Params::default() };
+    let p = Params {
+        c_r: 3e-6,
+        p_c0: 1e5,
+        kappa: 2e-8,
+        R_q: 1e12,
+        h: 2e-4,
+        tau_m: 0.05,
+        G_p: 1e-10,
+        ..Params::default()
+    };
     let cases: [(&str, ValveKind, StaticTest, Input); 5] = [
-        ("3-way no_load_flow PA (u_V)", ValveKind::ThreeWay, StaticTest::NoLoadFlow { edge: Some(Edge3::PA) }, Input::Voltage(&u)),
-        ("4-way no_load_flow (i_A)", ValveKind::FourWay, StaticTest::NoLoadFlow { edge: None }, Input::Current(&i)),
-        ("4-way blocked_load_pressure", ValveKind::FourWay, StaticTest::BlockedLoadPressure, Input::Current(&i)),
-        ("4-way internal_leakage", ValveKind::FourWay, StaticTest::InternalLeakage, Input::Current(&i)),
-        ("3-way internal_leakage", ValveKind::ThreeWay, StaticTest::InternalLeakage, Input::Voltage(&u)),
+        (
+            "3-way no_load_flow PA (u_V)",
+            ValveKind::ThreeWay,
+            StaticTest::NoLoadFlow {
+                edge: Some(Edge3::PA),
+            },
+            Input::Voltage(&u),
+        ),
+        (
+            "4-way no_load_flow (i_A)",
+            ValveKind::FourWay,
+            StaticTest::NoLoadFlow { edge: None },
+            Input::Current(&i),
+        ),
+        (
+            "4-way blocked_load_pressure",
+            ValveKind::FourWay,
+            StaticTest::BlockedLoadPressure,
+            Input::Current(&i),
+        ),
+        (
+            "4-way internal_leakage",
+            ValveKind::FourWay,
+            StaticTest::InternalLeakage,
+            Input::Current(&i),
+        ),
+        (
+            "3-way internal_leakage",
+            ValveKind::ThreeWay,
+            StaticTest::InternalLeakage,
+            Input::Voltage(&u),
+        ),
     ];
-    let all: EffectSet = Effect::ALL.into_iter().filter(|e| e.domain().static_()).collect();
+    let all: EffectSet = Effect::ALL
+        .into_iter()
+        .filter(|e| e.domain().static_())
+        .collect();
     println!("\n## Statics\n");
     println!("Command: `cargo bench -p ehva-sim`. One 801-point sweep, supply 6 MPa; effects at mid-range values.\n");
     println!("| stand | baseline [ms] | clearance_leakage [ms] | all static effects [ms] |");
     println!("|---|---:|---:|---:|");
     for (name, valve, test, input) in cases {
-        let run = StaticRun { valve, test, supply_pressure_pa: 6e6, tank_pressure_pa: 0.0, input, dp_pa: None, t_s: Some(&t) };
-        let go = |e: EffectSet| median_s(51, || simulate_static(&p, ServovalveModel::Reduced, e, &run).expect("static sweep")) * 1e3;
-        println!("| {name} | {:.3} | {:.3} | {:.3} |", go(EffectSet::NONE), go(EffectSet::NONE.with(Effect::ClearanceLeakage)), go(all));
+        let run = StaticRun {
+            valve,
+            test,
+            supply_pressure_pa: 6e6,
+            tank_pressure_pa: 0.0,
+            input,
+            dp_pa: None,
+            t_s: Some(&t),
+        };
+        let go = |e: EffectSet| {
+            median_s(51, || {
+                simulate_static(&p, ServovalveModel::Reduced, e, &run).expect("static sweep")
+            }) * 1e3
+        };
+        println!(
+            "| {name} | {:.3} | {:.3} | {:.3} |",
+            go(EffectSet::NONE),
+            go(EffectSet::NONE.with(Effect::ClearanceLeakage)),
+            go(all)
+        );
     }
 }
 

@@ -32,10 +32,23 @@ const S_REF_M: f64 = 10.0e-6;
 
 impl EdgeLaw {
     pub fn new(p: &Params, effects: EffectSet) -> Self {
-        let p_c0 = if effects.has(Effect::LaminarTransition) { p.p_c0 } else { 0.0 };
-        let c_r = if effects.has(Effect::ClearanceLeakage) { p.c_r } else { 0.0 };
+        let p_c0 = if effects.has(Effect::LaminarTransition) {
+            p.p_c0
+        } else {
+            0.0
+        };
+        let c_r = if effects.has(Effect::ClearanceLeakage) {
+            p.c_r
+        } else {
+            0.0
+        };
         let leak_coeff = std::f64::consts::PI * p.d_s * c_r.powi(3) / (12.0 * p.mu);
-        EdgeLaw { p_num: p.p_num, p_c0, leak_coeff, c_r }
+        EdgeLaw {
+            p_num: p.p_num,
+            p_c0,
+            leak_coeff,
+            c_r,
+        }
     }
 
     /// Flow through one edge of coefficient `k_q` and signed opening `s` [m], from `p_hi` to
@@ -81,7 +94,11 @@ impl EdgeLaw {
                 self.p_num * self.p_num
             };
             if p2 == 0.0 {
-                g = if d == 0.0 { f64::INFINITY } else { k_q * s_pos * 0.5 / d.abs().sqrt() };
+                g = if d == 0.0 {
+                    f64::INFINITY
+                } else {
+                    k_q * s_pos * 0.5 / d.abs().sqrt()
+                };
             } else {
                 // d/dd [d (d^2+p2)^(-1/4)] = (d^2+p2)^(-5/4) (d^2/2 + p2)
                 let q = d * d + p2;
@@ -105,7 +122,10 @@ mod tests {
 
     #[test]
     fn orifice_law_scales_with_root_of_drop_and_opening() {
-        let p = Params { p_num: 0.0, ..base() };
+        let p = Params {
+            p_num: 0.0,
+            ..base()
+        };
         let law = EdgeLaw::new(&p, EffectSet::NONE);
         let q1 = law.flow(6e-4, 1e-4, 4e6, 0.0);
         assert!((q1 - 6e-4 * 1e-4 * 2000.0).abs() < 1e-15);
@@ -141,7 +161,9 @@ mod tests {
 
     #[test]
     fn edge_effects_at_null_equal_baseline_exactly() {
-        let all = EffectSet::NONE.with(Effect::LaminarTransition).with(Effect::ClearanceLeakage);
+        let all = EffectSet::NONE
+            .with(Effect::LaminarTransition)
+            .with(Effect::ClearanceLeakage);
         let b = EdgeLaw::new(&base(), EffectSet::NONE);
         let e = EdgeLaw::new(&base(), all);
         for &(s, d) in &[(1e-4, 3e6), (-2e-5, 3e6), (3e-6, -1e5), (0.0, 0.0)] {
@@ -151,7 +173,10 @@ mod tests {
 
     #[test]
     fn laminar_transition_reduces_small_opening_flow_only() {
-        let p = Params { p_c0: 1e6, ..base() };
+        let p = Params {
+            p_c0: 1e6,
+            ..base()
+        };
         let b = EdgeLaw::new(&p, EffectSet::NONE);
         let l = EdgeLaw::new(&p, EffectSet::NONE.with(Effect::LaminarTransition));
         let small = l.flow(6e-4, 2e-6, 5e6, 0.0) / b.flow(6e-4, 2e-6, 5e6, 0.0);
@@ -162,7 +187,10 @@ mod tests {
 
     #[test]
     fn clearance_leakage_flows_through_overlap_and_falls_with_land_length() {
-        let p = Params { c_r: 5e-6, ..base() };
+        let p = Params {
+            c_r: 5e-6,
+            ..base()
+        };
         let l = EdgeLaw::new(&p, EffectSet::NONE.with(Effect::ClearanceLeakage));
         let q10 = l.flow(6e-4, -10e-6, 5e6, 0.0);
         let q50 = l.flow(6e-4, -50e-6, 5e6, 0.0);
@@ -173,15 +201,25 @@ mod tests {
 
     #[test]
     fn conductance_matches_finite_difference() {
-        let p = Params { p_c0: 2e5, c_r: 3e-6, ..base() };
-        let all = EffectSet::NONE.with(Effect::LaminarTransition).with(Effect::ClearanceLeakage);
+        let p = Params {
+            p_c0: 2e5,
+            c_r: 3e-6,
+            ..base()
+        };
+        let all = EffectSet::NONE
+            .with(Effect::LaminarTransition)
+            .with(Effect::ClearanceLeakage);
         for effects in [EffectSet::NONE, all] {
             let law = EdgeLaw::new(&p, effects);
             for &(s, d) in &[(1e-4, 3e6), (5e-6, 2e4), (-1e-5, 1e6), (2e-5, -3e5)] {
                 let h = 1.0;
-                let fd = (law.flow(6e-4, s, d + h, 0.0) - law.flow(6e-4, s, d - h, 0.0)) / (2.0 * h);
+                let fd =
+                    (law.flow(6e-4, s, d + h, 0.0) - law.flow(6e-4, s, d - h, 0.0)) / (2.0 * h);
                 let g = law.conductance(6e-4, s, d, 0.0);
-                assert!((fd - g).abs() <= 1e-6 * g.abs() + 1e-18, "{s} {d}: {fd} vs {g}");
+                assert!(
+                    (fd - g).abs() <= 1e-6 * g.abs() + 1e-18,
+                    "{s} {d}: {fd} vs {g}"
+                );
             }
         }
     }

@@ -77,7 +77,14 @@ const fn p(
     scale: Scale,
     primary: bool,
 ) -> EffectParam {
-    EffectParam { symbol, null, lower, upper, scale, primary }
+    EffectParam {
+        symbol,
+        null,
+        lower,
+        upper,
+        scale,
+        primary,
+    }
 }
 
 use Scale::{Linear, Log};
@@ -129,7 +136,11 @@ impl Effect {
             .find(|e| e.name() == name)
             .ok_or_else(|| SimError::UnknownEffect {
                 name: name.to_string(),
-                known: Effect::ALL.iter().map(|e| e.name()).collect::<Vec<_>>().join(", "),
+                known: Effect::ALL
+                    .iter()
+                    .map(|e| e.name())
+                    .collect::<Vec<_>>()
+                    .join(", "),
             })
     }
 
@@ -149,15 +160,23 @@ impl Effect {
     /// One-line physics, for reports and `--help`.
     pub fn summary(self) -> &'static str {
         match self {
-            Effect::SupplyDynamics => "supply pressure at the valve sags through a line resistance and capacitance",
+            Effect::SupplyDynamics => {
+                "supply pressure at the valve sags through a line resistance and capacitance"
+            }
             Effect::AirEntrainment => "entrained air softens the oil at low pressure",
             Effect::LaminarTransition => "small openings meter laminarly (flow linear in the drop)",
-            Effect::ClearanceLeakage => "laminar leakage through the radial clearance across lapped lands",
+            Effect::ClearanceLeakage => {
+                "laminar leakage through the radial clearance across lapped lands"
+            }
             Effect::SeatCompliance => "the seat is a stiff spring-damper; the valve may bounce",
             Effect::StribeckFriction => "piston-seal breakaway friction above the Coulomb level",
             Effect::SensorLag => "first-order lag of the measuring sensor",
-            Effect::LineDynamics => "a line with volume and resistance between valve port A and the actuator",
-            Effect::SpoolFlowForce => "steady flow force stiffens the spool, reducing its travel under load",
+            Effect::LineDynamics => {
+                "a line with volume and resistance between valve port A and the actuator"
+            }
+            Effect::SpoolFlowForce => {
+                "steady flow force stiffens the spool, reducing its travel under load"
+            }
             Effect::SpringSurge => "the spring's own mass oscillates as a second body",
             Effect::FlowForce => "steady flow force reduces the spool travel at high valve drops",
             Effect::SupplyLineLoss => "quadratic pressure loss in the supply line",
@@ -169,31 +188,53 @@ impl Effect {
     /// Parameters with nulls and plausible ranges (MODEL.md 4).
     pub fn params(self) -> &'static [EffectParam] {
         match self {
-            Effect::SupplyDynamics => const { &[
-                p("R_s", Some(0.0), 1.0e8, 1.0e12, Log, true),
-                p("C_s", None, 1.0e-14, 1.0e-10, Log, false),
-            ] },
+            Effect::SupplyDynamics => {
+                const {
+                    &[
+                        p("R_s", Some(0.0), 1.0e8, 1.0e12, Log, true),
+                        p("C_s", None, 1.0e-14, 1.0e-10, Log, false),
+                    ]
+                }
+            }
             Effect::AirEntrainment => const { &[p("a", Some(0.0), 1.0e-4, 0.1, Log, true)] },
             Effect::LaminarTransition => const { &[p("p_c0", Some(0.0), 1.0e3, 1.0e7, Log, true)] },
             Effect::ClearanceLeakage => const { &[p("c_r", Some(0.0), 1.0e-7, 2.0e-5, Log, true)] },
-            Effect::SeatCompliance => const { &[
-                p("k_st", Some(f64::INFINITY), 1.0e5, 1.0e9, Log, true),
-                p("c_st", None, 0.0, 500.0, Linear, false),
-            ] },
-            Effect::StribeckFriction => const { &[
-                p("F_s", None, 0.0, 200.0, Linear, true),
-                p("v_s", None, 1.0e-4, 0.5, Log, false),
-            ] },
+            Effect::SeatCompliance => {
+                const {
+                    &[
+                        p("k_st", Some(f64::INFINITY), 1.0e5, 1.0e9, Log, true),
+                        p("c_st", None, 0.0, 500.0, Linear, false),
+                    ]
+                }
+            }
+            Effect::StribeckFriction => {
+                const {
+                    &[
+                        p("F_s", None, 0.0, 200.0, Linear, true),
+                        p("v_s", None, 1.0e-4, 0.5, Log, false),
+                    ]
+                }
+            }
             Effect::SensorLag => const { &[p("tau_m", Some(0.0), 1.0e-6, 5.0e-3, Log, true)] },
-            Effect::LineDynamics => const { &[
-                p("R_l", Some(0.0), 1.0e7, 1.0e12, Log, true),
-                p("V_l", None, 1.0e-8, 1.0e-4, Log, false),
-            ] },
-            Effect::SpoolFlowForce => const { &[p("kappa", Some(0.0), 1.0e-10, 1.0e-6, Log, true)] },
-            Effect::SpringSurge => const { &[
-                p("m_sp", Some(0.0), 1.0e-3, 0.05, Log, true),
-                p("c_sp", None, 0.0, 50.0, Linear, false),
-            ] },
+            Effect::LineDynamics => {
+                const {
+                    &[
+                        p("R_l", Some(0.0), 1.0e7, 1.0e12, Log, true),
+                        p("V_l", None, 1.0e-8, 1.0e-4, Log, false),
+                    ]
+                }
+            }
+            Effect::SpoolFlowForce => {
+                const { &[p("kappa", Some(0.0), 1.0e-10, 1.0e-6, Log, true)] }
+            }
+            Effect::SpringSurge => {
+                const {
+                    &[
+                        p("m_sp", Some(0.0), 1.0e-3, 0.05, Log, true),
+                        p("c_sp", None, 0.0, 50.0, Linear, false),
+                    ]
+                }
+            }
             Effect::FlowForce => const { &[p("kappa", Some(0.0), 1.0e-10, 1.0e-6, Log, true)] },
             Effect::SupplyLineLoss => const { &[p("R_q", Some(0.0), 1.0e9, 1.0e15, Log, true)] },
             Effect::Hysteresis => const { &[p("h", Some(0.0), 1.0e-6, 1.0e-2, Log, true)] },
@@ -290,7 +331,10 @@ mod tests {
     #[test]
     fn every_effect_parameter_is_a_symbol_with_sane_range() {
         for e in Effect::ALL {
-            assert!(e.params().iter().any(|p| p.primary), "{e} has no primary parameter");
+            assert!(
+                e.params().iter().any(|p| p.primary),
+                "{e} has no primary parameter"
+            );
             for ep in e.params() {
                 assert!(Params::is_symbol(ep.symbol), "{e}: {}", ep.symbol);
                 assert!(ep.lower < ep.upper, "{e}: {}", ep.symbol);

@@ -282,8 +282,14 @@ mod tests {
     #[test]
     fn unknown_and_nan_refused() {
         let mut p = Params::default();
-        assert!(matches!(p.set("nope", 1.0), Err(SimError::UnknownParameter(_))));
-        assert!(matches!(p.set("k", f64::NAN), Err(SimError::BadParameter { .. })));
+        assert!(matches!(
+            p.set("nope", 1.0),
+            Err(SimError::UnknownParameter(_))
+        ));
+        assert!(matches!(
+            p.set("k", f64::NAN),
+            Err(SimError::BadParameter { .. })
+        ));
         assert!(p.set("k_st", f64::INFINITY).is_ok());
         assert!(p.set("k", f64::INFINITY).is_err());
     }

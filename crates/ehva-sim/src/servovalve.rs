@@ -66,7 +66,10 @@ mod tests {
 
     #[test]
     fn reduced_steady_state_is_k_x_times_current() {
-        let p = Params { i_0: 1e-3, ..Params::default() };
+        let p = Params {
+            i_0: 1e-3,
+            ..Params::default()
+        };
         let x = steady_spool(&p, ServovalveModel::Reduced, 0.041, 5e6, 0.0);
         assert!((x - p.k_x * 0.040).abs() < 1e-15);
         // flow force shortens the travel at high drop
