@@ -2,3 +2,4 @@
 mod cli;
 mod common;
 mod seeds;
+mod sim;

@@ -17,6 +17,21 @@ const MARKERS: &[&str] = &[
     "summary.md",
 ];
 
+/// The (created) parent folder of `path` and its file name, for staging siblings.
+fn parent_and_name(path: &Path) -> Result<(PathBuf, String)> {
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&parent)
+        .with_context(|| format!("{}: cannot create", parent.display()))?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".into());
+    Ok((parent, name))
+}
+
 /// Runs `fill(staging)` and moves the staging folder to `target` on success.
 pub fn write_atomically<F>(target: &Path, fill: F) -> Result<()>
 where
@@ -35,16 +50,7 @@ where
             )));
         }
     }
-    let parent = match target.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    std::fs::create_dir_all(&parent)
-        .with_context(|| format!("{}: cannot create", parent.display()))?;
-    let name = target
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
+    let (parent, name) = parent_and_name(target)?;
     let staging = parent.join(format!(".{name}.staging-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&staging);
     std::fs::create_dir_all(&staging)
@@ -71,16 +77,7 @@ where
 
 /// Writes one file atomically (temporary sibling, then rename).
 pub fn write_file_atomically(path: &Path, contents: &[u8]) -> Result<()> {
-    let parent = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    std::fs::create_dir_all(&parent)
-        .with_context(|| format!("{}: cannot create", parent.display()))?;
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let (parent, name) = parent_and_name(path)?;
     let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
     std::fs::write(&tmp, contents).with_context(|| format!("{}: cannot write", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))?;

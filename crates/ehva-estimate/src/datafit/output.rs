@@ -1,0 +1,347 @@
+//! What a dataset fit writes: the JSON document, the parameter file (`P.toml`) and the
+//! readable report.
+//!
+//! * [`FitJson`]: `parameters` (fitted shared values and the fixed ones passed in, by symbol;
+//!   per-run values as `symbol@run`), `fixed`, `free`, `stderr`, `ci95` (`null` = open end),
+//!   `correlation` (`symbols`, `matrix`), `runs.<id>.rms.<column>` (SI, `model - data`) with
+//!   `weighted_rms`, `sigma`, `mean`, `rho1`, `n` beside it, `converged`, `cost`, `n_data`,
+//!   `n_eff`, `s2`, `info` (log-likelihood, AIC, BIC), `flags`, `warnings`, `multistart`,
+//!   `details` (per-parameter reports with profiles).
+//! * [`param_toml`]: a flat `symbol = value` file of the fitted shared parameters and the fixed
+//!   ones passed in (so it can be passed on as the next fit's fixed file), then tables that a
+//!   parameter-file reader ignores: `[stderr]`, `[ci95]` (open ends as `"open"`) and
+//!   `[per_run.<id>]` for per-run estimates.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use ehva_sim::Params;
+use serde::Serialize;
+
+use super::{DatasetFit, InfoCriteria, SigmaMethod};
+use crate::fit::{Flag, ParamReport, SymMatrix};
+use crate::multistart::MultiStartSummary;
+
+/// One run in the JSON document.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunJson {
+    pub training: bool,
+    pub error: Option<String>,
+    /// RMS of `model - data` per channel, SI.
+    pub rms: BTreeMap<String, f64>,
+    pub weighted_rms: BTreeMap<String, f64>,
+    pub mean: BTreeMap<String, f64>,
+    pub max_abs: BTreeMap<String, f64>,
+    pub sigma: BTreeMap<String, f64>,
+    pub sigma_method: BTreeMap<String, SigmaMethod>,
+    pub rho1: BTreeMap<String, f64>,
+    pub n: BTreeMap<String, usize>,
+}
+
+/// The JSON document of a dataset fit.
+#[derive(Debug, Clone, Serialize)]
+pub struct FitJson<'a> {
+    pub dataset: &'a str,
+    pub kind: &'a str,
+    pub effects: &'a [String],
+    pub training: &'a [String],
+    pub free: &'a [String],
+    pub parameters: BTreeMap<String, f64>,
+    pub fixed: &'a BTreeMap<String, f64>,
+    pub stderr: &'a BTreeMap<String, Option<f64>>,
+    pub ci95: &'a BTreeMap<String, [Option<f64>; 2]>,
+    pub identifiable: BTreeMap<String, bool>,
+    pub correlation: &'a SymMatrix,
+    pub covariance: &'a SymMatrix,
+    pub runs: BTreeMap<String, RunJson>,
+    pub converged: bool,
+    pub status: &'a str,
+    pub cost: f64,
+    pub n_data: usize,
+    pub n_eff: f64,
+    pub rank: usize,
+    pub s2: f64,
+    pub inflation: f64,
+    pub profile_threshold: f64,
+    pub info: &'a InfoCriteria,
+    pub passes: usize,
+    pub iterations: usize,
+    pub evaluations: usize,
+    pub flags: &'a [Flag],
+    pub warnings: &'a [String],
+    pub multistart: Option<&'a MultiStartSummary>,
+    pub details: &'a [ParamReport],
+    /// Wall time of the fit [s] (filled by the caller; `None` when not measured).
+    pub elapsed_s: Option<f64>,
+}
+
+/// The fitted shared values and `fixed`, by symbol (what [`param_toml`] writes flat).
+pub fn flat_parameters(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> BTreeMap<String, f64> {
+    let mut out = fixed.clone();
+    for s in fit.params.free_specs() {
+        if s.group.is_none() {
+            out.insert(s.symbol.clone(), s.value);
+        }
+    }
+    out
+}
+
+/// The JSON document; `fixed` are the values of the fixed-parameter file (echoed).
+pub fn fit_json<'a>(fit: &'a DatasetFit, fixed: &'a BTreeMap<String, f64>, elapsed_s: Option<f64>) -> FitJson<'a> {
+    let r = &fit.result;
+    let mut parameters = flat_parameters(fit, fixed);
+    for s in fit.params.free_specs() {
+        if s.group.is_some() {
+            parameters.insert(s.key(), s.value);
+        }
+    }
+    let runs = fit
+        .runs
+        .iter()
+        .map(|(id, rr)| {
+            let m = |f: &dyn Fn(&super::ChannelResiduals) -> f64| rr.channels.iter().map(|(c, v)| (c.clone(), f(v))).collect::<BTreeMap<_, _>>();
+            (
+                id.clone(),
+                RunJson {
+                    training: rr.training,
+                    error: rr.error.clone(),
+                    rms: m(&|c| c.rms),
+                    weighted_rms: m(&|c| c.weighted_rms),
+                    mean: m(&|c| c.mean),
+                    max_abs: m(&|c| c.max_abs),
+                    sigma: m(&|c| c.sigma),
+                    sigma_method: rr.channels.iter().map(|(c, v)| (c.clone(), v.sigma_method)).collect(),
+                    rho1: m(&|c| c.rho1),
+                    n: rr.channels.iter().map(|(c, v)| (c.clone(), v.n)).collect(),
+                },
+            )
+        })
+        .collect();
+    FitJson {
+        dataset: &fit.dataset,
+        kind: &fit.kind,
+        effects: &fit.effects,
+        training: &fit.training,
+        free: &r.free,
+        parameters,
+        fixed,
+        stderr: &r.stderr,
+        ci95: &r.ci95,
+        identifiable: r.details.iter().map(|d| (d.key.clone(), d.identifiable)).collect(),
+        correlation: &r.correlation,
+        covariance: &r.covariance,
+        runs,
+        converged: r.converged,
+        status: &r.status,
+        cost: r.cost,
+        n_data: r.n_data,
+        n_eff: r.n_eff,
+        rank: r.rank,
+        s2: r.s2,
+        inflation: r.inflation,
+        profile_threshold: r.profile_threshold,
+        info: &fit.info,
+        passes: fit.passes,
+        iterations: r.iterations,
+        evaluations: r.evaluations,
+        flags: &r.flags,
+        warnings: &fit.warnings,
+        multistart: r.multistart.as_ref(),
+        details: &r.details,
+        elapsed_s,
+    }
+}
+
+/// Shortest round-trip form that TOML reads as a float.
+fn fmt_f64(v: f64) -> String {
+    if v.is_infinite() {
+        return "\"inf\"".into();
+    }
+    let s = format!("{v:?}");
+    if s.contains(['.', 'e', 'E']) {
+        s
+    } else {
+        format!("{s}.0")
+    }
+}
+
+fn unit(symbol: &str) -> &'static str {
+    Params::unit(symbol).unwrap_or("")
+}
+
+/// The parameter file of a fit (see the module docs); `header` lines become comments.
+pub fn param_toml(fit: &DatasetFit, fixed: &BTreeMap<String, f64>, header: &str) -> String {
+    let mut s = String::new();
+    for line in header.lines() {
+        let _ = writeln!(s, "# {line}");
+    }
+    let r = &fit.result;
+    let free: std::collections::BTreeSet<&str> = fit.params.free_specs().filter(|p| p.group.is_none()).map(|p| p.symbol.as_str()).collect();
+    for (k, v) in flat_parameters(fit, fixed) {
+        let how = if free.contains(k.as_str()) { "fitted" } else { "fixed" };
+        let _ = writeln!(s, "{k} = {}  # {} ({how})", fmt_f64(v), unit(&k));
+    }
+    let shared: Vec<&ParamReport> = r.details.iter().filter(|d| d.group.is_none()).collect();
+    let _ = writeln!(s, "\n[stderr]  # standard errors of the fitted values (absent: not meaningful, see [ci95] and the report)");
+    for d in &shared {
+        if let Some(e) = d.stderr {
+            let _ = writeln!(s, "{} = {}", d.key, fmt_f64(e));
+        }
+    }
+    let _ = writeln!(s, "\n[ci95]  # profile-likelihood 95 % intervals, \"open\" where the profile stays below the threshold");
+    let end = |e: Option<f64>| e.map(fmt_f64).unwrap_or_else(|| "\"open\"".into());
+    for d in &shared {
+        let _ = writeln!(s, "{} = [{}, {}]", d.key, end(d.ci95[0]), end(d.ci95[1]));
+    }
+    let mut per_run: BTreeMap<&str, Vec<&ParamReport>> = BTreeMap::new();
+    for d in &r.details {
+        if let Some(g) = &d.group {
+            per_run.entry(g.as_str()).or_default().push(d);
+        }
+    }
+    for (run, ds) in per_run {
+        let _ = writeln!(s, "\n[per_run.\"{run}\"]");
+        for d in ds {
+            let _ = writeln!(s, "{} = {}", d.symbol, fmt_f64(d.value));
+        }
+    }
+    s
+}
+
+/// A value in the report: six significant digits.
+fn show(v: f64) -> String {
+    if v == 0.0 {
+        "0".into()
+    } else {
+        format!("{v:.5e}")
+    }
+}
+
+/// The readable fit report (stdout of `ehva fit`).
+pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
+    let r = &fit.result;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "fit of {} ({}; {} training run{} of {}; {} residuals), effects: {}",
+        fit.dataset,
+        fit.kind,
+        fit.training.len(),
+        if fit.training.len() == 1 { "" } else { "s" },
+        fit.runs.len(),
+        r.n_data,
+        if fit.effects.is_empty() { "none".to_string() } else { fit.effects.join(",") }
+    );
+    if !fixed.is_empty() {
+        let _ = writeln!(s, "fixed from file: {}", fixed.keys().cloned().collect::<Vec<_>>().join(", "));
+    }
+    if let Some(ms) = &r.multistart {
+        let _ = writeln!(
+            s,
+            "multi-start: {} starts, {} converged, {} failed; {} distinct minima; cost {:.6e} .. {:.6e}; {} within the 95 % threshold of the best",
+            ms.n_starts,
+            ms.n_converged,
+            ms.n_failed,
+            ms.clusters.len(),
+            ms.cost_min,
+            ms.cost_max,
+            ms.n_equivalent
+        );
+        for (k, [lo, hi]) in &ms.equivalent_spread {
+            if lo != hi {
+                let _ = writeln!(s, "  spread of equivalent optima: {k} {} .. {}", show(*lo), show(*hi));
+            }
+        }
+    }
+    let _ = writeln!(s);
+    let _ = writeln!(s, "{:<14} {:>13} {:>11} {:>27}  {:<16} {}", "parameter", "value", "stderr", "95 % interval (profile)", "unit", "note");
+    for d in &r.details {
+        let ci = |e: Option<f64>| e.map(show).unwrap_or_else(|| "open".into());
+        let note = if let Some(b) = d.at_bound {
+            format!("at {} bound", if b == crate::fit::Side::Lower { "lower" } else { "upper" })
+        } else if !d.identifiable {
+            "NOT IDENTIFIABLE".into()
+        } else {
+            String::new()
+        };
+        let _ = writeln!(
+            s,
+            "{:<14} {:>13} {:>11} {:>27}  {:<16} {}",
+            d.key,
+            show(d.value),
+            d.stderr.map(|e| format!("{e:.3e}")).unwrap_or_else(|| "-".into()),
+            format!("[{}, {}]", ci(d.ci95[0]), ci(d.ci95[1])),
+            unit(&d.symbol),
+            note
+        );
+    }
+    let c = &r.correlation;
+    let mut pairs = Vec::new();
+    for a in 0..c.symbols.len() {
+        for b in a + 1..c.symbols.len() {
+            if let Some(v) = c.matrix[a][b] {
+                if v.abs() > 0.5 {
+                    pairs.push((v, &c.symbols[a], &c.symbols[b]));
+                }
+            }
+        }
+    }
+    if !pairs.is_empty() {
+        pairs.sort_by(|x, y| y.0.abs().total_cmp(&x.0.abs()));
+        let _ = writeln!(s, "\ncorrelations |r| > 0.5:");
+        for (v, a, b) in pairs {
+            let _ = writeln!(s, "  {a:<12} {b:<12} {v:+.3}");
+        }
+    }
+    let _ = writeln!(
+        s,
+        "\ncost {:.6e} (sum of squared weighted residuals), n = {}, n_eff = {:.0}, s^2 = {:.4}, {} ({} iterations, {} residual evaluations{})",
+        r.cost,
+        r.n_data,
+        r.n_eff,
+        r.s2,
+        if r.converged { "converged" } else { "NOT CONVERGED" },
+        r.iterations,
+        r.evaluations,
+        if fit.passes == 2 { ", second pass reweighted by the first pass's residuals" } else { "" }
+    );
+    let _ = writeln!(s, "log-likelihood {:.3e}, AIC {:.6e}, BIC {:.6e} (k = {})", fit.info.loglik, fit.info.aic, fit.info.bic, fit.info.k);
+    let chans: std::collections::BTreeSet<&String> = fit.runs.values().flat_map(|rr| rr.channels.keys()).collect();
+    let _ = writeln!(s, "\nper-run residuals (model - data), RMS in SI units [weighted RMS, lag-1 autocorrelation]:");
+    let mut head = format!("{:<24}", "run");
+    for ch in &chans {
+        head.push_str(&format!(" {:>32}", ch));
+    }
+    let _ = writeln!(s, "{head}");
+    for (id, rr) in &fit.runs {
+        let mut line = format!("{:<24}", format!("{id}{}", if rr.training { "" } else { " (held out)" }));
+        if let Some(e) = &rr.error {
+            line.push_str(&format!(" simulation failed: {e}"));
+        } else {
+            for ch in &chans {
+                match rr.channels.get(*ch) {
+                    Some(c) => line.push_str(&format!(" {:>32}", format!("{:.3e} [{:.2}, {:+.2}]", c.rms, c.weighted_rms, c.rho1))),
+                    None => line.push_str(&format!(" {:>32}", "-")),
+                }
+            }
+        }
+        let _ = writeln!(s, "{line}");
+    }
+    let mut sig = String::new();
+    for ch in &chans {
+        let v: Vec<f64> = fit.weights.channels.values().filter_map(|m| m.get(*ch)).map(|n| n.sigma).collect();
+        if !v.is_empty() {
+            let lo = v.iter().cloned().fold(f64::INFINITY, f64::min);
+            let hi = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            let _ = write!(sig, " {ch} {lo:.3e}..{hi:.3e};");
+        }
+    }
+    let _ = writeln!(s, "noise sigma per channel (weights):{sig}");
+    if !fit.warnings.is_empty() {
+        let _ = writeln!(s, "\nwarnings:");
+        for w in &fit.warnings {
+            let _ = writeln!(s, "  - {w}");
+        }
+    }
+    s
+}
