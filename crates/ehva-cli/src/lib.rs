@@ -118,10 +118,26 @@ where
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_text(&e));
             exit_code(&e)
         }
     }
+}
+
+/// The error chain on one line, each cause once: library errors often repeat their source in
+/// their own message, and anyhow's `{:#}` would print it twice.
+fn error_text(e: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in e.chain() {
+        let c = cause.to_string();
+        if text.is_empty() {
+            text = c;
+        } else if !text.contains(&c) {
+            text.push_str(": ");
+            text.push_str(&c);
+        }
+    }
+    text
 }
 
 /// 2 when the error chain holds a bad-input error, else 1.

@@ -51,6 +51,7 @@
 //! Deterministic: the same inputs and seed give bitwise the same result with any thread count
 //! (parallel work is only ever mapped and collected in order, never reduced in parallel).
 
+pub mod datafit;
 pub mod error;
 pub mod fd;
 pub mod fit;

@@ -25,7 +25,7 @@ pub use params::{ParamInfo, Params, SYMBOLS};
 pub enum SimError {
     #[error("unknown parameter symbol `{0}` (see MODEL.md section 5)")]
     UnknownParameter(String),
-    #[error("parameter `{symbol}` = {value} is not a finite number")]
+    #[error("parameter `{symbol}` = {value} is outside its physical range (it must be finite, and positive where the physics needs it)")]
     BadParameter { symbol: String, value: f64 },
     #[error("unknown effect `{name}`; known effects: {known}")]
     UnknownEffect { name: String, known: String },

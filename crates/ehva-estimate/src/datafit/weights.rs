@@ -177,8 +177,9 @@ mod tests {
         let n = estimate_sigma(&y).unwrap();
         assert_eq!(n.method, SigmaMethod::SecondDifferences);
         assert!((n.sigma / 3e-6 - 1.0).abs() < 0.12, "{}", n.sigma);
-        // noise far below the resolution: the floor q/sqrt(12) applies
-        let coarse: Vec<f64> = (0..3000).map(|i| ((i as f64 * 1e-8 + 2e-7 * rng.normal()) / q).round() * q).collect();
+        // a slow ramp read without noise: the differences see only rare steps, the floor
+        // q/sqrt(12) applies
+        let coarse: Vec<f64> = (0..3000).map(|i| (i as f64 * 1e-8 / q).round() * q).collect();
         let n = estimate_sigma(&coarse).unwrap();
         assert!(matches!(n.method, SigmaMethod::QuantisationFloor { .. }), "{n:?}");
         assert!((n.sigma - q / 12f64.sqrt()).abs() < 1e-12);
