@@ -9,9 +9,10 @@ pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// A fresh, empty temporary folder unique to `name` and this process.
+/// A fresh, empty temporary folder for test `name` (one per name, replaced by the next run of
+/// the suite, so that runs do not pile up copies of large outputs).
 pub fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ehva-it-{name}-{}", std::process::id()));
+    let d = std::env::temp_dir().join("ehva-it").join(name);
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d

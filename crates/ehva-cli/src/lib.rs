@@ -5,6 +5,7 @@
 //! file, row and column where the input has them; no panic or backtrace reaches the user.
 
 mod commands;
+mod fit_cmd;
 pub mod outdir;
 pub mod paramfile;
 pub mod progress;
@@ -53,6 +54,15 @@ enum Command {
     /// q_m3s or pl_Pa), plus metrics.json with per-run lift metrics under runs.<id>. Nothing is
     /// written unless every run simulates.
     Simulate(SimulateArgs),
+    /// Fit unknown coefficients to a dataset: values, standard errors, profile-likelihood 95 %
+    /// intervals, correlations, per-run residual RMS and identifiability warnings.
+    ///
+    /// Residuals of every measured channel the model predicts, weighted by a per-run noise
+    /// estimate (MAD of second differences); bounded Levenberg-Marquardt from a Latin-hypercube
+    /// multi-start. Prints a report; --out writes the parameters (fitted and --fix, with
+    /// [stderr] and [ci95] tables) for use as the next fit's --fix; --json the full result.
+    /// Nothing is written when the fit fails (exit 1) or the input is bad (exit 2).
+    Fit(Box<fit_cmd::FitArgs>),
     /// List the effect catalogue (MODEL.md section 4): names, domain, parameters and nulls.
     Effects,
     /// List the parameter symbols (MODEL.md section 5) with units and defaults.
@@ -112,6 +122,7 @@ where
     let result = match cli.command {
         Command::Validate { dir } => commands::validate(&dir),
         Command::Simulate(a) => commands::simulate(&a),
+        Command::Fit(a) => fit_cmd::fit(&a),
         Command::Effects => commands::effects(),
         Command::Params => commands::params(),
     };

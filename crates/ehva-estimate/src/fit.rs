@@ -326,6 +326,11 @@ fn fit_inner(
             }
             let starts = multistart::start_points(&z0, &space, ms);
             let total = starts.len();
+            progress(Progress {
+                phase: Phase::MultiStart,
+                done: 0,
+                total,
+            });
             let done = AtomicUsize::new(0);
             let tick = || {
                 let d = done.fetch_add(1, Ordering::Relaxed) + 1;
@@ -431,10 +436,30 @@ fn fit_inner(
         flags.push(Flag::ZeroResidual);
     }
     let profiles: Vec<Option<(Profile, usize)>> = if opts.profile.enabled && !zero_residual {
+        progress(Progress {
+            phase: Phase::Profile,
+            done: 0,
+            total: p,
+        });
         let done = AtomicUsize::new(0);
         (0..p)
             .into_par_iter()
             .map(|j| {
+                // profile-path tangent dz_k/dz_j = Cov_kj / Cov_jj (interior, valid only)
+                let tangent: Vec<f64> = (0..p)
+                    .map(|k| {
+                        let t = if valid[j] && valid[k] {
+                            cov[k][j] / cov[j][j]
+                        } else {
+                            0.0
+                        };
+                        if t.is_finite() {
+                            t
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
                 let job = ProfileJob {
                     obj: &obj,
                     space: &space,
@@ -444,6 +469,7 @@ fn fit_inner(
                     threshold,
                     lm: &opts.lm,
                     opts: &opts.profile,
+                    tangent,
                 };
                 let h0 = if probe_se[j].is_finite() {
                     probe_se[j]

@@ -626,7 +626,8 @@ fn input_errors_and_progress() {
     let seen = seen.into_inner().unwrap();
     let ms_done = seen.iter().filter(|p| p.phase == Phase::MultiStart).count();
     let pr_done = seen.iter().filter(|p| p.phase == Phase::Profile).count();
-    assert_eq!((ms_done, pr_done), (4, 3));
+    // one call as each phase starts, then one per finished unit
+    assert_eq!((ms_done, pr_done), (5, 4));
     assert!(seen
         .iter()
         .any(|p| p.phase == Phase::Profile && p.done == 3 && p.total == 3));

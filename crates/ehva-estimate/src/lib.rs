@@ -48,6 +48,11 @@
 //! * **Information criteria** ([`stats`]): `ln L = -(n_eff/2)(ln(2 pi S/n) + 1)`,
 //!   `AIC = -2 ln L + 2k`, `BIC = -2 ln L + k ln n_eff`.
 //!
+//! * **Dataset fits** ([`datafit`]): the [`Problem`] over a dataset's runs and channels
+//!   (`runmodel` simulations), noise weights per run x channel, default free sets and bounds
+//!   per device kind, held-out runs, per-run residuals and information-criteria inputs, and
+//!   the JSON / parameter-file / report forms `ehva fit` writes.
+//!
 //! Deterministic: the same inputs and seed give bitwise the same result with any thread count
 //! (parallel work is only ever mapped and collected in order, never reduced in parallel).
 

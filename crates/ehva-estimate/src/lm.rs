@@ -20,7 +20,10 @@
 //! * Stops (`converged`): gradient `max_j |g_j| / (||J_j|| ||r||) <= gtol` over the
 //!   non-held coordinates (the cosine between residual and column, scale-free); step
 //!   `||D d|| <= xtol (||D z|| + xtol)`; cost: actual and predicted relative reductions both
-//!   `<= ftol`; zero residual. Not converged: iteration limit, Jacobian failure, damping
+//!   `<= ftol`, and the undamped Gauss-Newton step of the same iteration would gain at most
+//!   `10 ftol` of the cost (`||U^T r||^2` over the retained singular directions: without this a
+//!   heavily damped crawl along a curved valley, each step gaining little, stops short of the
+//!   minimum); zero residual. Not converged: iteration limit, Jacobian failure, damping
 //!   overflow.
 
 use crate::error::EvalError;
@@ -203,6 +206,12 @@ pub(crate) fn minimize(
         };
         let s = svd.singular_values;
         let utr = u.tr_mul(&rv);
+        // what the undamped Gauss-Newton step would gain (linear model)
+        let smax = s.iter().cloned().fold(0.0, f64::max);
+        let gn_gain: f64 = (0..s.len())
+            .filter(|&i| s[i] > 1e-12 * smax)
+            .map(|i| utr[i] * utr[i])
+            .sum();
         let caps: Vec<f64> = (0..m)
             .map(|j| {
                 let w = space.hi[j] - space.lo[j];
@@ -267,7 +276,10 @@ pub(crate) fn minimize(
                     lambda = (lambda * (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3)))
                         .max(LAMBDA_MIN);
                     nu = 2.0;
-                    if actred <= opts.ftol * cost_old && pred <= opts.ftol * cost_old {
+                    if actred <= opts.ftol * cost_old
+                        && pred <= opts.ftol * cost_old
+                        && gn_gain <= 10.0 * opts.ftol * cost_old
+                    {
                         break 'outer LmStatus::CostTolerance;
                     }
                     if pnorm <= opts.xtol * (xnorm + opts.xtol) {

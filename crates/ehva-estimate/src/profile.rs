@@ -8,6 +8,15 @@
 //! regula falsi on the signed root `sqrt(dS) - sqrt(threshold)` (linear in the parameter for a
 //! quadratic profile), stopping within 1 % of the threshold. A side ends at its bound
 //! (interval open there), at `max_steps` (open, flat), or where the re-optimisation fails.
+//!
+//! Warm starts follow the profile path: the first point from the optimum moved along the
+//! path's tangent `dz_k/dz_j = Cov_kj / Cov_jj` (exact for a quadratic cost), later points
+//! by the secant through the last two profiled optima, refinement points by interpolation
+//! between the bracket's optima; the predicted start is used only where its cost is below that
+//! of the previous optimum with the parameter moved (one extra evaluation). The inner LM
+//! stops once a step reduces the cost by less than `1e-3` of the threshold (or the fit's own
+//! `ftol`, whichever is looser): the profile needs `S_prof` to a small fraction of the
+//! threshold, not to the last digit.
 
 use crate::lm::{self, LmOptions};
 use crate::params::{ParamSpec, Space};
@@ -99,6 +108,8 @@ pub(crate) struct ProfileJob<'a> {
     pub threshold: f64,
     pub lm: &'a LmOptions,
     pub opts: &'a ProfileOptions,
+    /// Profile-path tangent per coordinate (`dz_k / dz_j` at the optimum, 0 where unknown).
+    pub tangent: Vec<f64>,
 }
 
 impl ProfileJob<'_> {
@@ -126,22 +137,49 @@ impl ProfileJob<'_> {
         )
     }
 
-    /// Re-optimise with coordinate `j` held at `zj`, warm-started from `from`.
+    /// Re-optimise with coordinate `j` held at `zj`, warm-started from `from` or, when its
+    /// cost is lower, from the predicted point `guess`.
     fn point(
         &self,
         j: usize,
         zj: f64,
         from: &[f64],
+        guess: Option<Vec<f64>>,
         evals: &mut usize,
     ) -> Result<(Vec<f64>, f64, bool), String> {
         let mut zs = from.to_vec();
         zs[j] = zj;
+        if let Some(mut g) = guess {
+            g[j] = zj;
+            self.space.clamp(&mut g);
+            let n = self.obj.n_res();
+            let cost = |z: &[f64], evals: &mut usize| -> f64 {
+                let mut r = vec![0.0; n];
+                *evals += 1;
+                match self.obj.eval(z, &mut r) {
+                    Ok(()) => r.iter().map(|x| x * x).sum(),
+                    Err(_) => f64::INFINITY,
+                }
+            };
+            if g != zs && cost(&g, evals) < cost(&zs, evals) {
+                zs = g;
+            }
+        }
         let mut fixed = vec![false; zs.len()];
         fixed[j] = true;
+        let mut lm_opts = self.lm.clone();
+        if self.cost_hat > 0.0 {
+            lm_opts.ftol = lm_opts.ftol.max(1e-3 * self.threshold / self.cost_hat);
+        }
         let out =
-            lm::minimize(self.obj, self.space, &zs, &fixed, self.lm).map_err(|e| e.to_string())?;
+            lm::minimize(self.obj, self.space, &zs, &fixed, &lm_opts).map_err(|e| e.to_string())?;
         *evals += out.evaluations;
         Ok((out.z, out.cost - self.cost_hat, out.status.converged()))
+    }
+
+    /// `a + (b - a) * s`, coordinate-wise.
+    fn along(a: &[f64], b: &[f64], s: f64) -> Vec<f64> {
+        a.iter().zip(b).map(|(x, y)| x + (y - x) * s).collect()
     }
 
     fn side(
@@ -169,12 +207,29 @@ impl ProfileJob<'_> {
         }
         let delta = self.threshold;
         let (mut t_prev, mut ds_prev, mut z_prev) = (0.0, 0.0, self.z_hat.to_vec());
+        // the optimum before `z_prev` on this side, for the secant predictor
+        let mut back: Option<(f64, Vec<f64>)> = None;
         let mut h = h0;
         for _ in 0..self.opts.max_steps {
             let t = (t_prev + h).min(room);
             let at_bound = t >= room;
             let zj = if at_bound { bound } else { zh + dir * t };
-            let (z, ds, converged) = match self.point(j, zj, &z_prev, evals) {
+            let guess = match &back {
+                Some((tb, zb)) if t_prev > *tb => {
+                    Some(Self::along(zb, &z_prev, (t - tb) / (t_prev - tb)))
+                }
+                _ => {
+                    let dzj = zj - zh;
+                    Some(
+                        self.z_hat
+                            .iter()
+                            .zip(&self.tangent)
+                            .map(|(z, d)| z + d * dzj)
+                            .collect(),
+                    )
+                }
+            };
+            let (z, ds, converged) = match self.point(j, zj, &z_prev, guess, evals) {
                 Ok(p) => p,
                 Err(reason) => {
                     return ProfileEnd::Failed {
@@ -194,7 +249,7 @@ impl ProfileJob<'_> {
                     j,
                     dir,
                     (t_prev, ds_prev, z_prev),
-                    (t, ds),
+                    (t, ds, z),
                     points,
                     min_ds,
                     evals,
@@ -215,9 +270,9 @@ impl ProfileJob<'_> {
                 f64::INFINITY
             };
             h = (guess - t).clamp(0.5 * h, 2.0 * h).min(32.0 * h0);
+            back = Some((t_prev, std::mem::replace(&mut z_prev, z)));
             t_prev = t;
             ds_prev = ds;
-            z_prev = z;
         }
         ProfileEnd::NotReached {
             value: ext(zh + dir * t_prev),
@@ -235,7 +290,7 @@ impl ProfileJob<'_> {
         j: usize,
         dir: f64,
         a: (f64, f64, Vec<f64>),
-        b: (f64, f64),
+        b: (f64, f64, Vec<f64>),
         points: &mut Vec<ProfilePoint>,
         min_ds: &mut f64,
         evals: &mut usize,
@@ -243,7 +298,7 @@ impl ProfileJob<'_> {
         let root = self.threshold.sqrt();
         let f = |ds: f64| ds.max(0.0).sqrt() - root;
         let (mut ta, mut fa, mut za) = (a.0, f(a.1), a.2);
-        let (mut tb, mut fb) = (b.0, f(b.1));
+        let (mut tb, mut fb, mut zb) = (b.0, f(b.1), b.2);
         let mut last_kept: Option<bool> = None; // Some(true): `a` moved last
         for _ in 0..self.opts.refine_iterations {
             let mut t = ta + (tb - ta) * (-fa) / (fb - fa);
@@ -251,7 +306,8 @@ impl ProfileJob<'_> {
                 t = 0.5 * (ta + tb);
             }
             let zj = self.z_hat[j] + dir * t;
-            let Ok((z, ds, converged)) = self.point(j, zj, &za, evals) else {
+            let guess = Self::along(&za, &zb, (t - ta) / (tb - ta));
+            let Ok((z, ds, converged)) = self.point(j, zj, &za, Some(guess), evals) else {
                 break;
             };
             points.push(ProfilePoint {
@@ -271,7 +327,7 @@ impl ProfileJob<'_> {
                 }
                 last_kept = Some(true);
             } else {
-                (tb, fb) = (t, ft);
+                (tb, fb, zb) = (t, ft, z);
                 if last_kept == Some(false) {
                     fa *= 0.5;
                 }

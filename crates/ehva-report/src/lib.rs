@@ -15,10 +15,13 @@
 //! - [`smooth`]: the smoothing differentiator for measured lift.
 //! - [`table`]: tables, the parameter table with intervals.
 //! - [`html`]: the self-contained HTML page and the Markdown summary of a study.
+//! - [`demo`]: a sample report with every figure kind on synthetic data (the `gallery`
+//!   example and the browser test in `tests/browser.rs` use it).
 //!
 //! Display units (mm, ms, L/min, bar or MPa, mA, m/s, m/s²) are chosen per axis by
 //! [`units::Axis`]; inputs are always SI.
 
+pub mod demo;
 pub mod figures;
 pub mod html;
 pub mod plot;
@@ -32,7 +35,7 @@ pub use figures::*;
 pub use html::{HtmlReport, ReportFiles};
 pub use plot::{Figure, Panel};
 pub use series::{Band, Color, Glyph, LegendEntry, RefLine, Series, SeriesStyle, PALETTE};
-pub use smooth::{default_window_s, smooth_derivatives};
+pub use smooth::{default_window_s, smooth_derivatives, Kinematics};
 pub use table::{parameter_table_html, parameter_table_markdown, Cell, ParameterRow, Table};
 pub use units::{Axis, PressureUnit, Unit};
 

@@ -8,6 +8,7 @@
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
+use plotters::style::Color as _;
 use serde::{Deserialize, Serialize};
 
 use crate::series::{
@@ -21,16 +22,17 @@ use crate::ReportError;
 /// Font family of every text element (the browser picks the face; no font files needed).
 pub(crate) const FONT: &str = "sans-serif";
 /// plotters font sizes (the SVG backend writes `size / 1.24` px).
-pub(crate) const TITLE_SIZE: f64 = 21.0;
-pub(crate) const PANEL_TITLE_SIZE: f64 = 18.0;
-pub(crate) const DESC_SIZE: f64 = 17.0;
-pub(crate) const TICK_SIZE: f64 = 15.0;
-pub(crate) const LEGEND_SIZE: f64 = 15.0;
+pub(crate) const TITLE_SIZE: f64 = 22.0;
+pub(crate) const PANEL_TITLE_SIZE: f64 = 19.0;
+pub(crate) const DESC_SIZE: f64 = 18.0;
+pub(crate) const TICK_SIZE: f64 = 16.0;
+pub(crate) const LEGEND_SIZE: f64 = 16.0;
 pub(crate) const TEXT: RGBColor = RGBColor(30, 30, 30);
 pub(crate) const MUTED: RGBColor = RGBColor(95, 95, 95);
 const GRID: RGBColor = RGBColor(225, 225, 225);
-/// Markers per series after thinning; keeps a figure's SVG well under 300 kB.
-const MAX_MARKERS: usize = 1200;
+/// Markers per panel after thinning (shared by its marker series); with min/max decimation
+/// of lines this keeps a figure's SVG under about 300 kB whatever the data length.
+const MAX_MARKERS_PER_PANEL: usize = 1600;
 
 pub(crate) type Area<'a> = DrawingArea<SVGBackend<'a>, plotters::coord::Shift>;
 
@@ -121,7 +123,10 @@ impl Panel {
         let mut out = Vec::new();
         for (s, c) in self.series.iter().zip(colors) {
             if !s.label.is_empty() {
-                let has_data = s.x.iter().zip(&s.y).any(|(a, b)| a.is_finite() && b.is_finite());
+                let has_data =
+                    s.x.iter()
+                        .zip(&s.y)
+                        .any(|(a, b)| a.is_finite() && b.is_finite());
                 let label = if has_data {
                     s.label.clone()
                 } else {
@@ -138,7 +143,7 @@ impl Panel {
         }
         for b in &self.bands {
             if !b.label.is_empty() {
-                out.push(LegendEntry::new(b.label.clone(), b.color, Glyph::Box));
+                out.push(LegendEntry::new(b.label.clone(), b.color, Glyph::Band));
             }
         }
         out
@@ -173,6 +178,13 @@ pub struct Figure {
     pub width_px: u32,
     /// Height of one panel row in px.
     pub panel_height_px: u32,
+    /// Legend shared by all panels, drawn in rows under the title (panels then usually
+    /// carry `legend: Some(vec![])` and use the full width).
+    #[serde(default)]
+    pub legend: Vec<LegendEntry>,
+    /// Notes after the shared legend.
+    #[serde(default)]
+    pub notes: Vec<String>,
 }
 
 impl Figure {
@@ -184,7 +196,16 @@ impl Figure {
             columns: columns.max(1),
             width_px: 1100,
             panel_height_px: 360,
+            legend: Vec::new(),
+            notes: Vec::new(),
         }
+    }
+
+    /// Sets the shared legend.
+    pub fn with_legend(mut self, legend: Vec<LegendEntry>, notes: Vec<String>) -> Self {
+        self.legend = legend;
+        self.notes = notes;
+        self
     }
 
     /// Renders the figure to an SVG document.
@@ -196,15 +217,47 @@ impl Figure {
         let rows = self.panels.len().div_ceil(cols).max(1);
         let title_h = if self.title.is_empty() { 0 } else { 36 };
         let w = self.width_px.max(200);
-        let h = title_h + rows as u32 * self.panel_height_px.max(120);
+        let strip = strip_layout(&self.legend, &self.notes, w as i32 - 28);
+        let strip_h = strip.height as u32;
+        let h = title_h + strip_h + rows as u32 * self.panel_height_px.max(120);
         render_svg(&self.title, (w, h), |root| {
             let body = draw_figure_title(root, &self.title, title_h)?;
+            let body = if strip_h > 0 {
+                let (top, body) = body.split_vertically(strip_h);
+                let (_, yr) = top.get_pixel_range();
+                draw_strip(root, &strip, 14, yr.start)?;
+                body
+            } else {
+                body
+            };
             let cells = body.split_evenly((rows, cols));
             if self.panels.is_empty() {
                 draw_no_data(&cells[0], "no panels")?;
             }
-            for (p, cell) in self.panels.iter().zip(&cells) {
-                draw_panel(root, cell, p)?;
+            let preps: Vec<PanelPrep> = self.panels.iter().map(prepare_panel).collect();
+            let cell_w = cells.first().map(|c| c.dim_in_pixel().0).unwrap_or(w);
+            let mut metrics: Vec<PanelMetrics> = self
+                .panels
+                .iter()
+                .zip(&preps)
+                .map(|(p, pr)| panel_metrics(p, pr, cell_w))
+                .collect();
+            // Align each column: widest legend and y labels of the column for all its panels.
+            for c in 0..cols {
+                let col: Vec<usize> = (c..metrics.len()).step_by(cols).collect();
+                let lw = col.iter().map(|&i| metrics[i].legend_w).max().unwrap_or(0);
+                let yw = col
+                    .iter()
+                    .map(|&i| metrics[i].y_label_w)
+                    .max()
+                    .unwrap_or(40);
+                for &i in &col {
+                    metrics[i].legend_w = lw;
+                    metrics[i].y_label_w = yw;
+                }
+            }
+            for (((p, cell), pr), m) in self.panels.iter().zip(&cells).zip(&preps).zip(&metrics) {
+                draw_panel(root, cell, p, pr, *m)?;
             }
             Ok(())
         })
@@ -228,6 +281,15 @@ where
 }
 
 fn add_svg_title(svg: String, title: &str) -> String {
+    // Drop attributes that restate SVG defaults (a third of a marker's bytes).
+    let svg = svg
+        .replace(" opacity=\"1\"", "")
+        .replace(" stroke=\"none\" stroke-width=\"1\"", " stroke=\"none\"")
+        // Round joins: thick noisy lines get no miter spikes.
+        .replace(
+            "<polyline fill=\"none\"",
+            "<polyline fill=\"none\" stroke-linejoin=\"round\"",
+        );
     match svg.find('>') {
         Some(end) if svg.starts_with("<svg") => {
             let mut out = String::with_capacity(svg.len() + title.len() + 64);
@@ -288,15 +350,16 @@ pub(crate) fn padded_range(lo: f64, hi: f64, pad: f64) -> (f64, f64) {
         return (0.0, 1.0);
     }
     let span = hi - lo;
-    if span <= f64::EPSILON * lo.abs().max(hi.abs()).max(f64::MIN_POSITIVE) * 16.0 {
-        let d = if lo == 0.0 { 1.0 } else { 0.1 * lo.abs() };
+    let scale = lo.abs().max(hi.abs());
+    if !span.is_finite() || span <= (1e-12 * scale).max(1e-200) {
+        let d = if scale < 1e-200 { 1.0 } else { 0.1 * scale };
         return (lo - d, hi + d);
     }
     (lo - pad * span, hi + pad * span)
 }
 
 fn extend(r: &mut (f64, f64), v: f64) {
-    if v.is_finite() {
+    if crate::series::drawable(v) {
         r.0 = r.0.min(v);
         r.1 = r.1.max(v);
     }
@@ -327,9 +390,22 @@ impl AxisScale {
         };
         let (a, b) = (range_si.0 * per_si, range_si.1 * per_si);
         let (lo, hi) = if a <= b { (a, b) } else { (b, a) };
-        let exp10 = axis_exponent(lo.abs().max(hi.abs()));
+        let (lo, hi) = if lo.is_finite() && hi.is_finite() && hi - lo > 0.0 {
+            (lo, hi)
+        } else {
+            (0.0, 1.0)
+        };
+        let exp10 = axis_exponent(lo.abs().max(hi.abs())).clamp(-240, 240);
         let k = 10f64.powi(-exp10);
         let range = (lo * k, hi * k);
+        let range = if range.0.is_finite()
+            && range.1.is_finite()
+            && range.1 - range.0 > 1e-9 * range.0.abs().max(range.1.abs())
+        {
+            range
+        } else {
+            (0.0, 1.0)
+        };
         let ticks = RangedCoordf64::from(range.0..range.1).key_points(n_ticks);
         let decimals = tick_decimals(&ticks);
         Self {
@@ -363,6 +439,123 @@ pub(crate) fn legend_width(entries: &[LegendEntry], notes: &[String], panel_w: u
         .unwrap_or(0)
         + 16;
     (text.max(90) as u32).min(panel_w * 2 / 5)
+}
+
+/// A legend laid out in rows: (x, row, item) with items entries then notes.
+pub(crate) struct Strip {
+    items: Vec<(i32, i32, StripItem)>,
+    pub height: i32,
+}
+
+enum StripItem {
+    Entry(LegendEntry),
+    Note(String),
+}
+
+const STRIP_ROW: i32 = 22;
+
+pub(crate) fn strip_layout(entries: &[LegendEntry], notes: &[String], width: i32) -> Strip {
+    let mut items = Vec::new();
+    let (mut x, mut row) = (0, 0);
+    let mut place = |w: i32, item: StripItem, x: &mut i32, row: &mut i32| {
+        if *x > 0 && *x + w > width {
+            *x = 0;
+            *row += 1;
+        }
+        items.push((*x, *row, item));
+        *x += w;
+    };
+    for e in entries {
+        let w = 44 + text_width(&e.label, LEGEND_SIZE) + 22;
+        place(w, StripItem::Entry(e.clone()), &mut x, &mut row);
+    }
+    for n in notes {
+        let w = text_width(n, LEGEND_SIZE - 1.0) + 26;
+        place(w, StripItem::Note(n.clone()), &mut x, &mut row);
+    }
+    let height = if items.is_empty() {
+        0
+    } else {
+        (row + 1) * STRIP_ROW + 8
+    };
+    Strip { items, height }
+}
+
+pub(crate) fn draw_strip(root: &Area, strip: &Strip, x0: i32, y0: i32) -> Result<(), ReportError> {
+    let note_font = TextStyle::from((FONT, LEGEND_SIZE - 1.0).into_font())
+        .color(&MUTED)
+        .pos(Pos::new(HPos::Left, VPos::Center));
+    for (x, row, item) in &strip.items {
+        let y = y0 + 4 + row * STRIP_ROW + STRIP_ROW / 2;
+        match item {
+            StripItem::Entry(e) => draw_legend_entry(root, e, x0 + x, y, i32::MAX)?,
+            StripItem::Note(n) => root
+                .draw_text(n, &note_font, (x0 + x, y))
+                .map_err(draw_err)?,
+        }
+    }
+    Ok(())
+}
+
+/// One legend row: glyph from `x` to `x + 26`, text from `x + 34`.
+fn draw_legend_entry(
+    root: &Area,
+    e: &LegendEntry,
+    x: i32,
+    y: i32,
+    text_w: i32,
+) -> Result<(), ReportError> {
+    let c = rgb(e.color);
+    let font = TextStyle::from((FONT, LEGEND_SIZE).into_font())
+        .color(&TEXT)
+        .pos(Pos::new(HPos::Left, VPos::Center));
+    let (gx0, gx1) = (x, x + 26);
+    match e.glyph {
+        Glyph::Line => {
+            root.draw(&PathElement::new(
+                vec![(gx0, y), (gx1, y)],
+                c.stroke_width(3),
+            ))
+            .map_err(draw_err)?;
+        }
+        Glyph::Dashed => {
+            for k in 0..3 {
+                let a = gx0 + k * 10;
+                root.draw(&PathElement::new(
+                    vec![(a, y), (a + 6, y)],
+                    c.stroke_width(3),
+                ))
+                .map_err(draw_err)?;
+            }
+        }
+        Glyph::Marker => {
+            root.draw(&Circle::new(((gx0 + gx1) / 2, y), 4, c.filled()))
+                .map_err(draw_err)?;
+        }
+        Glyph::LineMarker => {
+            root.draw(&PathElement::new(
+                vec![(gx0, y), (gx1, y)],
+                c.stroke_width(2),
+            ))
+            .map_err(draw_err)?;
+            root.draw(&Circle::new(((gx0 + gx1) / 2, y), 4, c.filled()))
+                .map_err(draw_err)?;
+        }
+        Glyph::Box | Glyph::Band => {
+            let alpha = if e.glyph == Glyph::Band { 0.3 } else { 1.0 };
+            root.draw(&Rectangle::new(
+                [(gx0, y - 7), (gx1, y + 7)],
+                c.mix(alpha).filled(),
+            ))
+            .map_err(draw_err)?;
+        }
+    }
+    let label = if text_w == i32::MAX {
+        e.label.clone()
+    } else {
+        fit_text(&e.label, text_w, LEGEND_SIZE)
+    };
+    root.draw_text(&label, &font, (x + 34, y)).map_err(draw_err)
 }
 
 /// Truncates `text` to fit `width` px at `size`.
@@ -401,46 +594,13 @@ pub(crate) fn draw_legend(
         entries.len()
     };
     for e in &entries[..shown] {
-        let c = rgb(e.color);
-        let gx0 = x0 + 10;
-        let gx1 = x0 + 36;
-        match e.glyph {
-            Glyph::Line => {
-                root.draw(&PathElement::new(vec![(gx0, y), (gx1, y)], c.stroke_width(3)))
-                    .map_err(draw_err)?;
-            }
-            Glyph::Dashed => {
-                for k in 0..3 {
-                    let a = gx0 + k * 10;
-                    root.draw(&PathElement::new(vec![(a, y), (a + 6, y)], c.stroke_width(3)))
-                        .map_err(draw_err)?;
-                }
-            }
-            Glyph::Marker => {
-                root.draw(&Circle::new(((gx0 + gx1) / 2, y), 4, c.filled()))
-                    .map_err(draw_err)?;
-            }
-            Glyph::LineMarker => {
-                root.draw(&PathElement::new(vec![(gx0, y), (gx1, y)], c.stroke_width(2)))
-                    .map_err(draw_err)?;
-                root.draw(&Circle::new(((gx0 + gx1) / 2, y), 4, c.filled()))
-                    .map_err(draw_err)?;
-            }
-            Glyph::Box => {
-                root.draw(&Rectangle::new(
-                    [(gx0, y - 7), (gx1, y + 7)],
-                    c.mix(0.3).filled(),
-                ))
-                .map_err(draw_err)?;
-            }
-        }
-        root.draw_text(&fit_text(&e.label, text_w, LEGEND_SIZE), &font, (x0 + 44, y))
-            .map_err(draw_err)?;
+        draw_legend_entry(root, e, x0 + 10, y, text_w)?;
         y += row;
     }
     if shown < entries.len() {
         let more = format!("… {} more", entries.len() - shown);
-        root.draw_text(&more, &font, (x0 + 44, y)).map_err(draw_err)?;
+        root.draw_text(&more, &font, (x0 + 44, y))
+            .map_err(draw_err)?;
         y += row;
     }
     let note_font = TextStyle::from((FONT, LEGEND_SIZE - 1.0).into_font())
@@ -453,8 +613,12 @@ pub(crate) fn draw_legend(
         if y > y1 - 8 {
             break;
         }
-        root.draw_text(&fit_text(n, x1 - x0 - 14, LEGEND_SIZE - 1.0), &note_font, (x0 + 10, y))
-            .map_err(draw_err)?;
+        root.draw_text(
+            &fit_text(n, x1 - x0 - 14, LEGEND_SIZE - 1.0),
+            &note_font,
+            (x0 + 10, y),
+        )
+        .map_err(draw_err)?;
         y += row - 2;
     }
     Ok(())
@@ -496,20 +660,30 @@ pub(crate) fn panel_layout<'a>(
 struct Prepared {
     style: SeriesStyle,
     color: Color,
+    stroke: u32,
     runs: Vec<Vec<(f64, f64)>>,
 }
 
-/// Draws one panel into `cell`; `root` is the whole canvas (for absolute-position text).
-pub(crate) fn draw_panel(root: &Area, cell: &Area, p: &Panel) -> Result<(), ReportError> {
+/// A panel's data, prepared once: colours, finite runs, SI ranges, legend.
+pub(crate) struct PanelPrep {
+    prepared: Vec<Prepared>,
+    any_data: bool,
+    xr: (f64, f64),
+    yr: (f64, f64),
+    legend: Vec<LegendEntry>,
+}
+
+/// Layout sizes of a panel; a figure aligns them over each column so that stacked panels
+/// share their plot edges (time axes line up).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct PanelMetrics {
+    pub legend_w: u32,
+    pub y_label_w: u32,
+}
+
+pub(crate) fn prepare_panel(p: &Panel) -> PanelPrep {
     let colors = p.colors();
     let legend = p.legend.clone().unwrap_or_else(|| p.auto_legend(&colors));
-    let (cw, _) = cell.dim_in_pixel();
-    let lw = legend_width(&legend, &p.notes, cw);
-    let (plot, legend_area, _) = panel_layout(root, cell, &p.title, lw)?;
-    if let Some(la) = &legend_area {
-        draw_legend(root, la, &legend, &p.notes, 0)?;
-    }
-
     // Ranges in SI from finite data.
     let mut xr = (f64::INFINITY, f64::NEG_INFINITY);
     let mut yr = (f64::INFINITY, f64::NEG_INFINITY);
@@ -530,6 +704,7 @@ pub(crate) fn draw_panel(root: &Area, cell: &Area, p: &Panel) -> Result<(), Repo
         prepared.push(Prepared {
             style: s.style,
             color: *c,
+            stroke: s.stroke_px.unwrap_or(2).clamp(1, 12),
             runs,
         });
     }
@@ -546,15 +721,48 @@ pub(crate) fn draw_panel(root: &Area, cell: &Area, p: &Panel) -> Result<(), Repo
     if p.include_zero_y {
         extend(&mut yr, 0.0);
     }
-    let x_fixed = p.x_range.filter(|r| r.0.is_finite() && r.1.is_finite() && r.1 > r.0);
-    let y_fixed = p.y_range.filter(|r| r.0.is_finite() && r.1.is_finite() && r.1 > r.0);
+    let x_fixed = p
+        .x_range
+        .filter(|r| r.0.is_finite() && r.1.is_finite() && r.1 > r.0);
+    let y_fixed = p
+        .y_range
+        .filter(|r| r.0.is_finite() && r.1.is_finite() && r.1 > r.0);
     let xr = x_fixed.unwrap_or_else(|| padded_range(xr.0, xr.1, 0.02));
     let yr = y_fixed.unwrap_or_else(|| padded_range(yr.0, yr.1, 0.07));
+    PanelPrep {
+        prepared,
+        any_data,
+        xr,
+        yr,
+        legend,
+    }
+}
 
+pub(crate) fn panel_metrics(p: &Panel, prep: &PanelPrep, cell_w: u32) -> PanelMetrics {
+    let ys = AxisScale::new(prep.yr, p.y.unit.per_si, 7);
+    PanelMetrics {
+        legend_w: legend_width(&prep.legend, &p.notes, cell_w),
+        y_label_w: (ys.label_width(TICK_SIZE) + 34).max(40) as u32,
+    }
+}
+
+/// Draws one panel into `cell`; `root` is the whole canvas (for absolute-position text).
+pub(crate) fn draw_panel<'a>(
+    root: &Area<'a>,
+    cell: &Area<'a>,
+    p: &Panel,
+    prep: &PanelPrep,
+    m: PanelMetrics,
+) -> Result<(), ReportError> {
+    let (plot, legend_area, _) = panel_layout(root, cell, &p.title, m.legend_w)?;
+    if let Some(la) = &legend_area {
+        draw_legend(root, la, &prep.legend, &p.notes, 0)?;
+    }
+    let (xr, yr, any_data, prepared) = (prep.xr, prep.yr, prep.any_data, &prep.prepared);
     let (pw, _) = plot.dim_in_pixel();
     let xs = AxisScale::new(xr, p.x.unit.per_si, if pw > 500 { 10 } else { 6 });
     let ys = AxisScale::new(yr, p.y.unit.per_si, 7);
-    let y_label_w = ys.label_width(TICK_SIZE) + 34;
+    let y_label_w = m.y_label_w;
 
     let mut chart = ChartBuilder::on(&plot)
         .margin_top(8)
@@ -618,8 +826,16 @@ pub(crate) fn draw_panel(root: &Area, cell: &Area, p: &Panel) -> Result<(), Repo
         let ty = 1e-9 * (y_hi - y_lo);
         x >= x_lo - tx && x <= x_hi + tx && y >= y_lo - ty && y <= y_hi + ty
     };
-    for pr in &prepared {
+    // Marker budget of the panel, shared by its marker series.
+    let marker_series = prepared
+        .iter()
+        .filter(|p| p.style != SeriesStyle::Line && p.style != SeriesStyle::Dashed)
+        .count()
+        .max(1);
+    let max_markers = (MAX_MARKERS_PER_PANEL / marker_series).max(150);
+    for pr in prepared {
         let c = rgb(pr.color);
+        let sw = pr.stroke;
         // To plotted units; a point outside a fixed range breaks the line there.
         let mut runs: Vec<Vec<(f64, f64)>> = Vec::new();
         for run in &pr.runs {
@@ -642,35 +858,35 @@ pub(crate) fn draw_panel(root: &Area, cell: &Area, p: &Panel) -> Result<(), Repo
                     let line = decimate_line(pts, (x_lo, x_hi), plot_px.0);
                     if pr.style == SeriesStyle::Dashed {
                         chart
-                            .draw_series(DashedLineSeries::new(line, 9, 6, c.stroke_width(2)))
+                            .draw_series(DashedLineSeries::new(line, 9, 6, c.stroke_width(sw)))
                             .map_err(draw_err)?;
                     } else {
                         chart
-                            .draw_series(LineSeries::new(line, c.stroke_width(2)))
+                            .draw_series(LineSeries::new(line, c.stroke_width(sw)))
                             .map_err(draw_err)?;
                     }
                     if pr.style == SeriesStyle::LinePoints {
-                        let m = decimate_points(pts, (x_lo, x_hi), (y_lo, y_hi), plot_px, MAX_MARKERS);
+                        let m =
+                            decimate_points(pts, (x_lo, x_hi), (y_lo, y_hi), plot_px, max_markers);
                         chart
                             .draw_series(m.into_iter().map(|q| Circle::new(q, 3, c.filled())))
                             .map_err(draw_err)?;
                     }
                 }
                 SeriesStyle::Points => {
-                    let m = decimate_points(pts, (x_lo, x_hi), (y_lo, y_hi), plot_px, MAX_MARKERS);
+                    let m = decimate_points(pts, (x_lo, x_hi), (y_lo, y_hi), plot_px, max_markers);
                     let r = if m.len() > 400 { 2 } else { 3 };
                     chart
                         .draw_series(m.into_iter().map(|q| Circle::new(q, r, c.filled())))
                         .map_err(draw_err)?;
                 }
                 SeriesStyle::Stems => {
-                    let m = decimate_points(pts, (x_lo, x_hi), (y_lo, y_hi), plot_px, MAX_MARKERS);
+                    let m = decimate_points(pts, (x_lo, x_hi), (y_lo, y_hi), plot_px, max_markers);
                     let zero = clampy(0.0);
                     chart
-                        .draw_series(
-                            m.iter()
-                                .map(|&(x, y)| PathElement::new(vec![(x, zero), (x, y)], c.stroke_width(2))),
-                        )
+                        .draw_series(m.iter().map(|&(x, y)| {
+                            PathElement::new(vec![(x, zero), (x, y)], c.stroke_width(2))
+                        }))
                         .map_err(draw_err)?;
                     chart
                         .draw_series(m.into_iter().map(|q| Circle::new(q, 3, c.filled())))
@@ -680,7 +896,7 @@ pub(crate) fn draw_panel(root: &Area, cell: &Area, p: &Panel) -> Result<(), Repo
         }
     }
     if !any_data {
-        draw_no_data(chart.plotting_area().strip_coord_spec_ref(), "no data")?;
+        draw_no_data(&chart.plotting_area().strip_coord_spec_ref(), "no data")?;
     }
     Ok(())
 }
@@ -708,7 +924,9 @@ trait StripCoord<'a> {
     fn strip_coord_spec_ref(&self) -> Area<'a>;
 }
 
-impl<'a> StripCoord<'a> for DrawingArea<SVGBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>> {
+impl<'a> StripCoord<'a>
+    for DrawingArea<SVGBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>
+{
     fn strip_coord_spec_ref(&self) -> Area<'a> {
         self.clone().strip_coord_spec()
     }

@@ -24,8 +24,10 @@ pub enum Color {
 }
 
 impl Color {
-    /// Measured data: near-black.
+    /// Measured data: near-black (markers).
     pub const MEASURED: Color = Color::Rgb(25, 25, 25);
+    /// Measured traces drawn as a wide grey line under the model's (lift against time).
+    pub const MEASURED_TRACE: Color = Color::Rgb(125, 125, 125);
     /// Reference lines and thresholds: mid grey.
     pub const REFERENCE: Color = Color::Rgb(110, 110, 110);
 
@@ -67,6 +69,9 @@ pub struct Series {
     pub style: SeriesStyle,
     /// Colour; `None` takes the next palette colour of the panel.
     pub color: Option<Color>,
+    /// Line width in px; `None`: 2.
+    #[serde(default)]
+    pub stroke_px: Option<u32>,
 }
 
 impl Series {
@@ -78,6 +83,7 @@ impl Series {
             y,
             style,
             color: None,
+            stroke_px: None,
         }
     }
     /// A solid line.
@@ -95,6 +101,11 @@ impl Series {
     /// Sets the colour.
     pub fn with_color(mut self, c: Color) -> Self {
         self.color = Some(c);
+        self
+    }
+    /// Sets the line width in px.
+    pub fn with_stroke(mut self, px: u32) -> Self {
+        self.stroke_px = Some(px.clamp(1, 12));
         self
     }
 }
@@ -155,6 +166,8 @@ pub enum Glyph {
     LineMarker,
     /// Filled box.
     Box,
+    /// Translucent box (a shaded band).
+    Band,
 }
 
 /// One legend row.
@@ -190,12 +203,21 @@ impl From<SeriesStyle> for Glyph {
     }
 }
 
-/// Splits paired values into runs of finite points (a non-finite x or y ends a run).
+/// Largest magnitude drawn; beyond it a value is treated as non-finite (no axis can show it
+/// next to ordinary values, and unit factors would overflow).
+pub(crate) const MAX_DRAWABLE: f64 = 1e200;
+
+pub(crate) fn drawable(v: f64) -> bool {
+    v.is_finite() && v.abs() <= MAX_DRAWABLE
+}
+
+/// Splits paired values into runs of drawable points (a non-finite or absurdly large x or y
+/// ends a run).
 pub(crate) fn finite_runs(x: &[f64], y: &[f64]) -> Vec<Vec<(f64, f64)>> {
     let mut runs = Vec::new();
     let mut cur: Vec<(f64, f64)> = Vec::new();
     for (&a, &b) in x.iter().zip(y) {
-        if a.is_finite() && b.is_finite() {
+        if drawable(a) && drawable(b) {
             cur.push((a, b));
         } else if !cur.is_empty() {
             runs.push(std::mem::take(&mut cur));
@@ -211,7 +233,11 @@ pub(crate) fn finite_runs(x: &[f64], y: &[f64]) -> Vec<Vec<(f64, f64)>> {
 /// column (of `width_px` columns spanning `x_range`) are reduced to the first, the minimum,
 /// the maximum and the last of them, in their original order. The drawn envelope is the same
 /// as the full line's, and the output has at most four points per column and run.
-pub(crate) fn decimate_line(pts: &[(f64, f64)], x_range: (f64, f64), width_px: u32) -> Vec<(f64, f64)> {
+pub(crate) fn decimate_line(
+    pts: &[(f64, f64)],
+    x_range: (f64, f64),
+    width_px: u32,
+) -> Vec<(f64, f64)> {
     let w = width_px.max(1) as f64;
     if pts.len() <= 4 * width_px as usize || x_range.1 <= x_range.0 {
         return pts.to_vec();
@@ -290,7 +316,14 @@ mod tests {
         let x = [0.0, 1.0, 2.0, 3.0, f64::INFINITY, 5.0];
         let y = [0.0, f64::NAN, 2.0, 3.0, 4.0, 5.0];
         let r = finite_runs(&x, &y);
-        assert_eq!(r, vec![vec![(0.0, 0.0)], vec![(2.0, 2.0), (3.0, 3.0)], vec![(5.0, 5.0)]]);
+        assert_eq!(
+            r,
+            vec![
+                vec![(0.0, 0.0)],
+                vec![(2.0, 2.0), (3.0, 3.0)],
+                vec![(5.0, 5.0)]
+            ]
+        );
         assert!(finite_runs(&[], &[]).is_empty());
         assert!(finite_runs(&[f64::NAN], &[1.0]).is_empty());
     }
@@ -303,7 +336,10 @@ mod tests {
             .map(|i| {
                 let x = i as f64 / n as f64;
                 let spike = if i == 31_337 { 5.0 } else { 0.0 };
-                (x, (20.0 * x).sin() + 0.1 * ((i * 7919) % 101) as f64 / 101.0 + spike)
+                (
+                    x,
+                    (20.0 * x).sin() + 0.1 * ((i * 7919) % 101) as f64 / 101.0 + spike,
+                )
             })
             .collect();
         let d = decimate_line(&pts, (0.0, 1.0), 500);

@@ -6,8 +6,9 @@
 //! least-squares fit** (a Savitzky-Golay filter when the sampling is uniform):
 //!
 //! - for each sample `i`, the samples with `|t_j - t_i| <= window_s / 2` are fitted by
-//!   `y ~ c0 + c1 tau + c2 tau^2 + c3 tau^3`, `tau = (t_j - t_i) / (window_s / 2)`,
-//!   unweighted; then `y_s = c0`, `v = c1 / h`, `a = 2 c2 / h^2` with `h = window_s / 2`;
+//!   `y ~ c0 + c1 tau + c2 tau^2 + c3 tau^3`, `tau = (t_j - t_i) / h`, unweighted, with `h`
+//!   the largest `|t_j - t_i|` of the window (so `|tau| <= 1`: well conditioned); then
+//!   `y_s = c0`, `v = c1 / h`, `a = 2 c2 / h^2`;
 //! - near the ends the window keeps its width and is shifted inside the record (the fit is
 //!   evaluated off-centre there, as Savitzky-Golay end handling does), so the output has the
 //!   input's length and no edge transient;
@@ -19,17 +20,22 @@
 //! and acceleration, but the cubic's velocity has no third-order bias, so one fit serves all
 //! three traces. It reproduces any cubic exactly (tested, edges included).
 //!
-//! Bandwidth: the filter passes frequencies well below `1 / window_s` and suppresses those
-//! above it. Measured on uniform sampling (tests `frequency_response_*`): the acceleration
-//! keeps over 95 % of its amplitude at `0.2 / window_s` and about 70 % at `0.5 / window_s`,
-//! and the smoothed lift keeps under 15 % at `2 / window_s`. Noise: the interior
-//! acceleration's standard deviation is `2 sigma / (dt^2 sqrt(S))`,
+//! Bandwidth (uniform sampling, tests `frequency_response_*`): the smoothed lift keeps 98 % of
+//! a sine's amplitude at `0.5 / window_s` and is 3 dB down near `1 / window_s`; the velocity
+//! is 3 dB down near `1.2 / window_s`; the acceleration, the most smoothed, keeps 97 % at
+//! `0.2 / window_s`, 83 % at `0.5 / window_s`, and is 3 dB down near `0.7 / window_s`; above
+//! `2 / window_s` all three stay below about 20 %. So sharp events (the seating impact)
+//! show with reduced peaks: choose the window for the events to be resolved. Noise: the
+//! interior acceleration's standard deviation is `2 sigma / (dt^2 sqrt(S))`,
 //! `S = M (M+1) (2M+1) (2M-1) (2M+3) / 45`, `M = window_s / (2 dt)`: for 5 um noise at 50 kHz
 //! and a 1 ms window about 18 m/s², against valve accelerations of thousands of m/s².
 //! [`default_window_s`] picks 1 ms (at least 9 samples): it resolves the 3-30 ms events of
 //! seed 000 Fig. 7 while keeping the acceleration noise small.
 
 use crate::ReportError;
+
+/// `(y_s, v, a)`: smoothed signal, its first and its second derivative.
+pub type Kinematics = (Vec<f64>, Vec<f64>, Vec<f64>);
 
 /// Minimum samples in a fitting window.
 const MIN_WINDOW_POINTS: usize = 5;
@@ -60,7 +66,7 @@ pub fn smooth_derivatives(
     t_s: &[f64],
     y: &[f64],
     window_s: f64,
-) -> Result<(Vec<f64>, Vec<f64>, Vec<f64>), ReportError> {
+) -> Result<Kinematics, ReportError> {
     let n = t_s.len();
     if y.len() != n {
         return Err(ReportError::LengthMismatch {
@@ -77,7 +83,9 @@ pub fn smooth_derivatives(
         return Err(invalid(format!("needs at least 4 samples, got {n}")));
     }
     if !(window_s.is_finite() && window_s > 0.0) {
-        return Err(invalid(format!("window_s must be positive, got {window_s}")));
+        return Err(invalid(format!(
+            "window_s must be positive, got {window_s}"
+        )));
     }
     if let Some(k) = (0..n).find(|&k| !t_s[k].is_finite() || (k > 0 && t_s[k] <= t_s[k - 1])) {
         return Err(invalid(format!(
@@ -86,30 +94,42 @@ pub fn smooth_derivatives(
         )));
     }
 
-    let h = window_s / 2.0;
+    let half = window_s / 2.0;
     let (t0, tn) = (t_s[0], t_s[n - 1]);
     let mut ys = vec![f64::NAN; n];
     let mut vs = vec![f64::NAN; n];
     let mut acc = vec![f64::NAN; n];
     for i in 0..n {
         // Window of width 2h around t_i, shifted inside the record at the ends.
-        let a = (t_s[i] - h).min(tn - 2.0 * h).max(t0);
-        let b = a + 2.0 * h;
+        let a = (t_s[i] - half).min(tn - window_s).max(t0);
+        let b = a + window_s;
         let mut lo = t_s.partition_point(|&t| t < a);
         let mut hi = t_s.partition_point(|&t| t <= b); // exclusive
         lo = lo.min(i);
         hi = hi.max(i + 1);
         while hi - lo < MIN_WINDOW_POINTS.min(n) {
             // Widen towards the nearer missing neighbour.
-            let left = if lo > 0 { t_s[i] - t_s[lo - 1] } else { f64::INFINITY };
-            let right = if hi < n { t_s[hi] - t_s[i] } else { f64::INFINITY };
+            let left = if lo > 0 {
+                t_s[i] - t_s[lo - 1]
+            } else {
+                f64::INFINITY
+            };
+            let right = if hi < n {
+                t_s[hi] - t_s[i]
+            } else {
+                f64::INFINITY
+            };
             if left <= right {
                 lo -= 1;
             } else {
                 hi += 1;
             }
         }
-        // Normal equations of the cubic in tau = (t - t_i)/h.
+        // Normal equations of the cubic in tau = (t - t_i)/h, h the window's reach.
+        let h = (t_s[i] - t_s[lo]).max(t_s[hi - 1] - t_s[i]);
+        if h <= 0.0 {
+            continue;
+        }
         let mut s = [0.0f64; 7];
         let mut r = [0.0f64; 4];
         let mut count = 0usize;
@@ -163,10 +183,11 @@ fn solve4(mut m: [[f64; 4]; 4], mut r: [f64; 4]) -> Option<[f64; 4]> {
         }
         m.swap(col, piv);
         r.swap(col, piv);
+        let pivot = m[col];
         for row in col + 1..4 {
-            let f = m[row][col] / m[col][col];
-            for k in col..4 {
-                m[row][k] -= f * m[col][k];
+            let f = m[row][col] / pivot[col];
+            for (a, b) in m[row][col..].iter_mut().zip(&pivot[col..]) {
+                *a -= f * b;
             }
             r[row] -= f * r[col];
         }
@@ -204,7 +225,9 @@ mod tests {
     }
 
     fn uniform_t(fs: f64, dur: f64) -> Vec<f64> {
-        (0..=(dur * fs).round() as usize).map(|k| k as f64 / fs).collect()
+        (0..=(dur * fs).round() as usize)
+            .map(|k| k as f64 / fs)
+            .collect()
     }
 
     fn rms(a: &[f64], b: &[f64]) -> f64 {
@@ -221,8 +244,18 @@ mod tests {
         let (ys, v, a) = smooth_derivatives(&t, &y, 1e-3).unwrap();
         for i in 0..t.len() {
             assert!((ys[i] - f(t[i])).abs() < 1e-12, "y at {i}");
-            assert!((v[i] - df(t[i])).abs() < 1e-7, "v at {i}: {} vs {}", v[i], df(t[i]));
-            assert!((a[i] - ddf(t[i])).abs() < 1e-3, "a at {i}: {} vs {}", a[i], ddf(t[i]));
+            assert!(
+                (v[i] - df(t[i])).abs() < 1e-7,
+                "v at {i}: {} vs {}",
+                v[i],
+                df(t[i])
+            );
+            assert!(
+                (a[i] - ddf(t[i])).abs() < 1e-3,
+                "a at {i}: {} vs {}",
+                a[i],
+                ddf(t[i])
+            );
         }
     }
 
@@ -255,15 +288,24 @@ mod tests {
         let w = 2.0 * std::f64::consts::PI * f;
         let t = uniform_t(fs, 0.06);
         let mut rng = Noise(2024);
-        let y: Vec<f64> = t.iter().map(|&t| amp * (w * t).sin() + sigma * rng.normal()).collect();
+        let y: Vec<f64> = t
+            .iter()
+            .map(|&t| amp * (w * t).sin() + sigma * rng.normal())
+            .collect();
         let (ys, v, a) = smooth_derivatives(&t, &y, window).unwrap();
         let m = (window * fs / 2.0).round();
         let s = m * (m + 1.0) * (2.0 * m + 1.0) * (2.0 * m - 1.0) * (2.0 * m + 3.0) / 45.0;
         let dt = 1.0 / fs;
         let sigma_a = 2.0 * sigma / (dt * dt * s.sqrt()); // about 18 m/s^2
         let interior = 50..t.len() - 50;
-        let exact_y: Vec<f64> = t[interior.clone()].iter().map(|&t| amp * (w * t).sin()).collect();
-        let exact_v: Vec<f64> = t[interior.clone()].iter().map(|&t| amp * w * (w * t).cos()).collect();
+        let exact_y: Vec<f64> = t[interior.clone()]
+            .iter()
+            .map(|&t| amp * (w * t).sin())
+            .collect();
+        let exact_v: Vec<f64> = t[interior.clone()]
+            .iter()
+            .map(|&t| amp * w * (w * t).cos())
+            .collect();
         let exact_a: Vec<f64> = t[interior.clone()]
             .iter()
             .map(|&t| -amp * w * w * (w * t).sin())
@@ -273,7 +315,10 @@ mod tests {
         let ea = rms(&a[interior.clone()], &exact_a);
         assert!(ey < 0.5 * sigma, "smoothing reduces the noise: {ey}");
         assert!(ev < 0.01 * amp * w, "velocity error {ev} m/s");
-        assert!(ea < 1.3 * sigma_a && ea > 0.7 * sigma_a, "acceleration error {ea} vs theory {sigma_a}");
+        assert!(
+            ea < 1.3 * sigma_a && ea > 0.7 * sigma_a,
+            "acceleration error {ea} vs theory {sigma_a}"
+        );
         // The ends stay usable (shifted windows): within a few noise sigmas.
         let ea_end = (a[0] - 0.0).abs();
         assert!(ea_end < 20.0 * sigma_a, "acceleration at t=0: {}", a[0]);
@@ -281,7 +326,10 @@ mod tests {
         let fd: Vec<f64> = (1..t.len() - 1)
             .map(|i| (y[i + 1] - 2.0 * y[i] + y[i - 1]) / (dt * dt))
             .collect();
-        let exact_fd: Vec<f64> = t[1..t.len() - 1].iter().map(|&t| -amp * w * w * (w * t).sin()).collect();
+        let exact_fd: Vec<f64> = t[1..t.len() - 1]
+            .iter()
+            .map(|&t| -amp * w * w * (w * t).sin())
+            .collect();
         assert!(rms(&fd, &exact_fd) > 50.0 * ea);
     }
 
@@ -293,7 +341,9 @@ mod tests {
         let y: Vec<f64> = t.iter().map(|&t| (w * t).sin()).collect();
         let (ys, _, a) = smooth_derivatives(&t, &y, window).unwrap();
         let interior = (window * fs) as usize + 1..t.len() - (window * fs) as usize - 1;
-        let gy = ys[interior.clone()].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let gy = ys[interior.clone()]
+            .iter()
+            .fold(0.0f64, |m, v| m.max(v.abs()));
         let ga = a[interior].iter().fold(0.0f64, |m, v| m.max(v.abs())) / (w * w);
         (gy, ga)
     }
@@ -303,16 +353,28 @@ mod tests {
         let window = 1e-3;
         let (gy, ga) = gains(0.2 / window, window);
         assert!(gy > 0.99 && gy < 1.01, "{gy}");
-        assert!(ga > 0.95 && ga < 1.01, "{ga}");
-        let (_, ga) = gains(0.5 / window, window);
-        assert!(ga > 0.6 && ga < 0.8, "{ga}");
+        assert!(ga > 0.95 && ga < 1.0, "{ga}");
+        let (gy, ga) = gains(0.5 / window, window);
+        assert!(gy > 0.97 && gy < 1.0, "{gy}");
+        assert!(ga > 0.78 && ga < 0.88, "{ga}");
+        let (gy, ga) = gains(0.7 / window, window);
+        assert!(
+            ga > 0.63 && ga < 0.75,
+            "acceleration -3 dB near 0.7/window: {ga}"
+        );
+        assert!(gy > 0.9, "{gy}");
+        let (gy, _) = gains(1.0 / window, window);
+        assert!(gy > 0.65 && gy < 0.8, "lift -3 dB near 1/window: {gy}");
     }
 
     #[test]
     fn frequency_response_suppresses_fast_noise() {
         let window = 1e-3;
-        let (gy, _) = gains(2.0 / window, window);
-        assert!(gy < 0.15, "{gy}");
+        for f in [2.0, 2.5, 3.0] {
+            let (gy, ga) = gains(f / window, window);
+            assert!(gy < 0.22, "{f}: {gy}");
+            assert!(ga < 0.05, "{f}: {ga}");
+        }
     }
 
     #[test]

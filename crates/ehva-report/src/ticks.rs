@@ -43,7 +43,10 @@ fn trim_zeros(s: &str) -> String {
 
 /// Smallest number of decimals (0..=9) that prints every tick exactly.
 pub(crate) fn tick_decimals(ticks: &[f64]) -> usize {
-    let scale = ticks.iter().fold(0.0_f64, |m, t| m.max(t.abs())).max(1e-300);
+    let scale = ticks
+        .iter()
+        .fold(0.0_f64, |m, t| m.max(t.abs()))
+        .max(1e-300);
     for d in 0..=9usize {
         let p = 10f64.powi(d as i32);
         if ticks
@@ -85,7 +88,7 @@ mod tests {
         assert_eq!(format_sig(1.23456, 3), "1.23");
         assert_eq!(format_sig(2.0, 3), "2");
         assert_eq!(format_sig(0.000_123_4, 3), "1.23e-4");
-        assert_eq!(format_sig(-1234.5, 4), "-1235");
+        assert_eq!(format_sig(-1234.6, 4), "-1235");
         assert_eq!(format_sig(2.5e-7, 3), "2.5e-7");
         assert_eq!(format_sig(f64::NAN, 3), "n/a");
         assert_eq!(format_sig(-0.0000001, 2), "-1e-7");

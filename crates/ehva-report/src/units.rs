@@ -102,7 +102,11 @@ impl PressureUnit {
     /// Formats an SI pressure for a legend, e.g. `6 MPa`, `20 bar`.
     pub fn format(self, pa: f64) -> String {
         let u = self.unit();
-        format!("{} {}", crate::ticks::format_sig(pa * u.per_si, 3), u.symbol)
+        format!(
+            "{} {}",
+            crate::ticks::format_sig(pa * u.per_si, 3),
+            u.symbol
+        )
     }
 }
 
@@ -166,7 +170,11 @@ impl Axis {
         } else {
             format!("10{} {}", superscript(exp10), self.unit.symbol)
         };
-        let unit = if unit.is_empty() { "-".to_string() } else { unit };
+        let unit = if unit.is_empty() {
+            "-".to_string()
+        } else {
+            unit
+        };
         format!("{} [{}]", self.label, unit)
     }
 }

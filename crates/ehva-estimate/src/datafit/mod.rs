@@ -14,7 +14,7 @@
 //!   parameters before the run's own settings (`spring_preload_N`, `[run.params]`), which is
 //!   why [`setup::param_set`] refuses a shared free symbol a run sets itself; a per-run value
 //!   is applied after them.
-//! * **Solver and uncertainty**: [`crate::fit`] (bounded LM, multi-start, covariance, profile
+//! * **Solver and uncertainty**: [`crate::fit()`] (bounded LM, multi-start, covariance, profile
 //!   likelihood, flags). Simulation of a residual vector runs the training runs in parallel
 //!   (rayon), inside the parallel Jacobian columns and multi-start runs.
 //! * **Result** ([`DatasetFit`]): the core [`FitResult`], per-run/channel residuals in SI for
@@ -24,7 +24,7 @@
 //! Lift traces come from an adaptive integrator whose output moves by about its tolerance
 //! when a parameter moves (the step sequence changes), so finite differences need a step well
 //! above that noise: [`DataFitOptions::for_dataset`] tightens the integrator to `rtol = 1e-7`
-//! and uses relative steps of `1e-4` for lift-trace datasets (see its doc).
+//! and uses relative steps of `1e-3` for lift-trace datasets (see its doc).
 
 pub mod output;
 pub mod setup;
@@ -45,7 +45,9 @@ use crate::problem::{Block, Problem};
 use crate::runmodel::{fitted_channels, predict, run_params, Model, ModelError, Prediction};
 use crate::stats::{aic, bic, effective_sample_size, gaussian_loglik, lag1_autocorrelation};
 
-pub use setup::{default_bounds, default_free, free_symbols, param_set, SetupError, DEFAULT_BOUNDS};
+pub use setup::{
+    default_bounds, default_free, free_symbols, param_set, SetupError, DEFAULT_BOUNDS,
+};
 pub use weights::{data_weights, estimate_sigma, ChannelNoise, SigmaMethod, Weights};
 
 /// Errors of a dataset fit.
@@ -107,7 +109,11 @@ fn run_slots(ds: &Dataset, ri: usize, weights: &Weights) -> Result<Vec<Slot>, Se
     if chans.is_empty() {
         return Err(SetupError::Run {
             run: run.id.clone(),
-            reason: format!("no measured channel the model predicts (a {} run needs {})", run.test, run.test.measured_columns().join(", ")),
+            reason: format!(
+                "no measured channel the model predicts (a {} run needs {})",
+                run.test,
+                run.test.measured_columns().join(", ")
+            ),
         });
     }
     let mut out = Vec::new();
@@ -119,16 +125,30 @@ fn run_slots(ds: &Dataset, ri: usize, weights: &Weights) -> Result<Vec<Slot>, Se
             reason: format!("no weight for channel `{ch}`"),
         })?;
         if !(noise.sigma.is_finite() && noise.sigma > 0.0) {
-            return Err(SetupError::Run { run: run.id.clone(), reason: format!("channel `{ch}`: sigma {} is not positive", noise.sigma) });
+            return Err(SetupError::Run {
+                run: run.id.clone(),
+                reason: format!("channel `{ch}`: sigma {} is not positive", noise.sigma),
+            });
         }
-        out.push(Slot { channel: ch, y: rows.iter().map(|&i| col[i]).collect(), rows, sigma: noise.sigma });
+        out.push(Slot {
+            channel: ch,
+            y: rows.iter().map(|&i| col[i]).collect(),
+            rows,
+            sigma: noise.sigma,
+        });
     }
     Ok(out)
 }
 
 impl<'a> DatasetProblem<'a> {
     /// The problem of `runs` (dataset indices) with free parameters `set` and `weights`.
-    pub fn new(model: &'a Model, ds: &'a Dataset, set: &ParamSet, runs: &[usize], weights: &Weights) -> Result<Self, SetupError> {
+    pub fn new(
+        model: &'a Model,
+        ds: &'a Dataset,
+        set: &ParamSet,
+        runs: &[usize],
+        weights: &Weights,
+    ) -> Result<Self, SetupError> {
         if runs.is_empty() {
             return Err(SetupError::NoTrainingRuns);
         }
@@ -146,7 +166,14 @@ impl<'a> DatasetProblem<'a> {
             n += s.iter().map(|s| s.rows.len()).sum::<usize>();
             slots.push((s, start));
         }
-        Ok(DatasetProblem { model, ds, set: set.clone(), runs: sorted, slots, n })
+        Ok(DatasetProblem {
+            model,
+            ds,
+            set: set.clone(),
+            runs: sorted,
+            slots,
+            n,
+        })
     }
 
     /// Training runs (dataset indices).
@@ -168,10 +195,13 @@ impl<'a> DatasetProblem<'a> {
 
     fn run_residuals(&self, theta: &[f64], k: usize) -> Result<Vec<f64>, EvalError> {
         let ri = self.runs[k];
-        let pred = self.simulate(theta, ri).map_err(|e| EvalError::Failed(e.to_string()))?;
+        let pred = self
+            .simulate(theta, ri)
+            .map_err(|e| EvalError::Failed(e.to_string()))?;
         let mut out = Vec::new();
         for s in &self.slots[k].0 {
-            let m = channel_of(&pred, s.channel, &self.ds.runs[ri].id).map_err(EvalError::Failed)?;
+            let m =
+                channel_of(&pred, s.channel, &self.ds.runs[ri].id).map_err(EvalError::Failed)?;
             out.extend(s.rows.iter().zip(&s.y).map(|(&i, y)| (m[i] - y) / s.sigma));
         }
         Ok(out)
@@ -179,12 +209,22 @@ impl<'a> DatasetProblem<'a> {
 }
 
 fn channel_of<'p>(pred: &'p Prediction, channel: &str, run: &str) -> Result<&'p [f64], String> {
-    pred.channel(channel).ok_or_else(|| format!("run `{run}`: the model does not predict `{channel}`"))
+    pred.channel(channel)
+        .ok_or_else(|| format!("run `{run}`: the model does not predict `{channel}`"))
 }
 
-fn params_at(model: &Model, ds: &Dataset, set: &ParamSet, theta: &[f64], ri: usize) -> Result<Params, ModelError> {
+fn params_at(
+    model: &Model,
+    ds: &Dataset,
+    set: &ParamSet,
+    theta: &[f64],
+    ri: usize,
+) -> Result<Params, ModelError> {
     let run = &ds.runs[ri];
-    let sim = |source| ModelError::Sim { run: run.id.clone(), source };
+    let sim = |source| ModelError::Sim {
+        run: run.id.clone(),
+        source,
+    };
     let mut p = model.params.clone();
     for (spec, &v) in set.free_specs().zip(theta) {
         if spec.group.is_none() {
@@ -206,8 +246,10 @@ impl Problem for DatasetProblem<'_> {
     }
 
     fn residuals(&self, theta: &[f64], out: &mut [f64]) -> Result<(), EvalError> {
-        let parts: Vec<Result<Vec<f64>, EvalError>> =
-            (0..self.runs.len()).into_par_iter().map(|k| self.run_residuals(theta, k)).collect();
+        let parts: Vec<Result<Vec<f64>, EvalError>> = (0..self.runs.len())
+            .into_par_iter()
+            .map(|k| self.run_residuals(theta, k))
+            .collect();
         for (k, part) in parts.into_iter().enumerate() {
             let r = part?;
             let start = self.slots[k].1;
@@ -224,7 +266,10 @@ impl Problem for DatasetProblem<'_> {
                 let range: Range<usize> = at..at + s.rows.len();
                 at = range.end;
                 if !range.is_empty() {
-                    out.push(Block { name: format!("{}/{}", self.ds.runs[self.runs[k]].id, s.channel), range });
+                    out.push(Block {
+                        name: format!("{}/{}", self.ds.runs[self.runs[k]].id, s.channel),
+                        range,
+                    });
                 }
             }
         }
@@ -248,13 +293,32 @@ pub struct DataFitOptions {
 }
 
 impl DataFitOptions {
-    /// Defaults suited to the dataset: for lift traces the integrator runs at `rtol = 1e-7`
-    /// (its output then moves by about 1e-3 um when a parameter moves, below 1e-3 of the
-    /// lift noise) and finite differences use relative steps of `1e-4` (the derivative noise
-    /// from the integrator is then ~1e-5 relative), forward differences inside LM iterations
-    /// (half the simulations; the Jacobian at the optimum, which sets the covariance, stays
-    /// central). Static datasets keep the core defaults (their model is smooth to rounding).
-    /// Returns the options and the model with the integrator settings applied.
+    /// Defaults suited to the dataset. Static datasets keep the core defaults (their model is
+    /// smooth to rounding). For lift traces:
+    /// * the integrator runs at `rtol = 1e-7` ([`LIFT_FIT_RTOL`]; unless the model asks for
+    ///   tighter). The simulated trace moves by about the tolerance when a parameter moves (the
+    ///   adaptive step sequence changes), so the cost is noisy: on bench-lift (48k residuals)
+    ///   about +-0.15 at `rtol = 1e-6` and ten times less at `1e-7`. At `1e-6` a well-fitting
+    ///   model (s^2 ~ 1, profile threshold ~4) stalled 1.2 cost units above its minimum (the
+    ///   profiles found lower costs) and needed 4x the evaluations; at `1e-7` it converged, at
+    ///   1.45x the cost per simulation;
+    /// * finite differences take relative steps of `1e-3` ([`LIFT_FIT_REL_STEP`]). Measured on
+    ///   bench-lift (C, F_t, V0) at `rtol = 1e-7`: the derivatives then agree with those of
+    ///   `1e-4` steps and of `rtol = 1e-8` to ~1e-3 relative; `1e-5` steps are dominated by
+    ///   integrator noise (errors of 2-20 %), and at the default `rtol = 1e-5` even `1e-3`
+    ///   steps err by ~2 %;
+    /// * forward differences inside LM iterations (half the simulations; the Jacobian at the
+    ///   optimum, which sets the covariance, stays central);
+    /// * `ftol = 1e-6`: with the Gauss-Newton-gain condition of [`crate::lm`] the optimum is
+    ///   then within ~1e-5 of the cost of the minimum by the linear model; measured on
+    ///   bench-lift with `supply_dynamics` (s^2 ~ 1, profile threshold ~4.3), `ftol = 1e-7`
+    ///   lowered the cost by only 0.02 more at twice the evaluations;
+    /// * `rank_rcond = 1e-3`, about the Jacobian's relative accuracy: directions with a singular
+    ///   value below it (pairs correlated beyond ~0.999998) count as singular. A degenerate
+    ///   direction whose noisy singular value lands above it is still caught by the
+    ///   correlation flag (|r| > 0.95) and its flat profile.
+    ///
+    /// Returns the options and the model with the integrator setting applied.
     pub fn for_dataset(ds: &Dataset, model: &Model) -> (DataFitOptions, Model) {
         let mut opts = DataFitOptions {
             fit: FitOptions::default(),
@@ -264,17 +328,21 @@ impl DataFitOptions {
         };
         let mut m = model.clone();
         if ds.runs.iter().any(|r| r.test == TestKind::LiftTrace) {
-            m.sim.rtol = m.sim.rtol.min(1e-7);
-            opts.fit.lm.fd.rel_step = Some(1e-4);
+            m.sim.rtol = m.sim.rtol.min(LIFT_FIT_RTOL);
+            opts.fit.lm.fd.rel_step = Some(LIFT_FIT_REL_STEP);
             opts.fit.lm.fd.scheme = crate::fd::FdScheme::Forward;
             opts.fit.lm.max_iterations = 100;
-            // the cost is known to ~1e-9 relative at this tolerance: stop there
-            opts.fit.lm.ftol = 1e-9;
-            opts.fit.rank_rcond = 1e-6;
+            opts.fit.lm.ftol = 1e-6;
+            opts.fit.rank_rcond = 1e-3;
         }
         (opts, m)
     }
 }
+
+/// Integrator tolerance of lift-trace fits (see [`DataFitOptions::for_dataset`]).
+pub const LIFT_FIT_RTOL: f64 = 1e-7;
+/// Relative finite-difference step of lift-trace fits (see [`DataFitOptions::for_dataset`]).
+pub const LIFT_FIT_REL_STEP: f64 = 1e-3;
 
 /// Residuals of one run's channel at the estimate (SI, `model - data`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -402,21 +470,32 @@ pub fn evaluate(
         .map(|ri| {
             let run = &ds.runs[ri];
             let is_training = training.contains(&ri);
-            let fail = |e: String| RunResiduals { training: is_training, error: Some(e), channels: BTreeMap::new() };
-            let pred = match params_at(model, ds, set, theta, ri).and_then(|p| predict(model, &p, ds.device.kind, run)) {
+            let fail = |e: String| RunResiduals {
+                training: is_training,
+                error: Some(e),
+                channels: BTreeMap::new(),
+            };
+            let pred = match params_at(model, ds, set, theta, ri)
+                .and_then(|p| predict(model, &p, ds.device.kind, run))
+            {
                 Ok(p) => p,
                 Err(e) => return fail(e.to_string()),
             };
             let mut channels = BTreeMap::new();
             for ch in fitted_channels(run) {
                 let col = run.table.get(ch).expect("measured");
-                let Some(m) = pred.channel(ch) else { return fail(format!("the model does not predict `{ch}`")) };
+                let Some(m) = pred.channel(ch) else {
+                    return fail(format!("the model does not predict `{ch}`"));
+                };
                 let rows: Vec<usize> = (0..col.len()).filter(|&i| col[i].is_finite()).collect();
                 let res: Vec<f64> = rows.iter().map(|&i| m[i] - col[i]).collect();
                 let noise = weights
                     .get(&run.id, ch)
                     .or_else(|| estimate_sigma(col))
-                    .unwrap_or(ChannelNoise { sigma: f64::NAN, method: SigmaMethod::Given });
+                    .unwrap_or(ChannelNoise {
+                        sigma: f64::NAN,
+                        method: SigmaMethod::Given,
+                    });
                 let n = res.len();
                 let nf = n.max(1) as f64;
                 let rms = (res.iter().map(|r| r * r).sum::<f64>() / nf).sqrt();
@@ -439,7 +518,11 @@ pub fn evaluate(
                     },
                 );
             }
-            RunResiduals { training: is_training, error: None, channels }
+            RunResiduals {
+                training: is_training,
+                error: None,
+                channels,
+            }
         })
         .collect();
     ds.runs.iter().map(|r| r.id.clone()).zip(per_run).collect()
@@ -464,7 +547,11 @@ pub fn fit_dataset(
     let problem = DatasetProblem::new(model, ds, params, training, &weights)?;
     // A typed error (bad input vs failed computation) for a model that cannot run at the start.
     let theta0 = params.free_values();
-    let checks: Vec<Result<Prediction, ModelError>> = problem.runs().par_iter().map(|&ri| problem.simulate(&theta0, ri)).collect();
+    let checks: Vec<Result<Prediction, ModelError>> = problem
+        .runs()
+        .par_iter()
+        .map(|&ri| problem.simulate(&theta0, ri))
+        .collect();
     for c in checks {
         let pred = c?;
         drop(pred);
@@ -483,7 +570,14 @@ pub fn fit_dataset(
         let first = fit_with_progress(&problem, params, &o1, progress)?;
         let set1 = params.with_free_values(&free_values(&first, params));
         // second-pass sigmas from the first pass's unweighted residuals
-        let res = evaluate(model, ds, &set1, &set1.free_values(), problem.runs(), &weights);
+        let res = evaluate(
+            model,
+            ds,
+            &set1,
+            &set1.free_values(),
+            problem.runs(),
+            &weights,
+        );
         let n = problem.n_residuals() as f64;
         let p = params.n_free() as f64;
         let mut w2 = weights.clone();
@@ -491,7 +585,11 @@ pub fn fit_dataset(
             let id = &ds.runs[ri].id;
             for (ch, c) in &res[id].channels {
                 let prev = weights.get(id, ch).expect("weighted");
-                w2.set(id, ch, weights::sigma_from_fit(&c.residuals, p * c.n as f64 / n, prev));
+                w2.set(
+                    id,
+                    ch,
+                    weights::sigma_from_fit(&c.residuals, p * c.n as f64 / n, prev),
+                );
             }
         }
         let problem2 = DatasetProblem::new(model, ds, &set1, training, &w2)?;
@@ -499,13 +597,20 @@ pub fn fit_dataset(
         o2.multistart = None;
         let mut second = fit_with_progress(&problem2, &set1, &o2, progress)?;
         if let Some(ms) = first.multistart {
-            warnings.push("multi-start summary from the first pass (costs in first-pass weights)".into());
+            warnings.push(
+                "multi-start summary from the first pass (costs in first-pass weights)".into(),
+            );
             second.multistart = Some(ms);
         }
         second.evaluations += first.evaluations;
         (second, w2, set1, 2)
     } else {
-        (fit_with_progress(&problem, params, &opts.fit, progress)?, weights, params.clone(), 1)
+        (
+            fit_with_progress(&problem, params, &opts.fit, progress)?,
+            weights,
+            params.clone(),
+            1,
+        )
     };
     let fitted = problem_set.with_free_values(&free_values(&result, &problem_set));
     let theta = fitted.free_values();
@@ -516,7 +621,11 @@ pub fn fit_dataset(
         dataset: ds.meta.name.clone(),
         kind: ds.device.kind.to_string(),
         effects: model.effects.iter().map(|e| e.name().to_string()).collect(),
-        training: problem.runs().iter().map(|&ri| ds.runs[ri].id.clone()).collect(),
+        training: problem
+            .runs()
+            .iter()
+            .map(|&ri| ds.runs[ri].id.clone())
+            .collect(),
         result,
         runs,
         weights,

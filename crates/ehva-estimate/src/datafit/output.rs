@@ -71,7 +71,7 @@ pub struct FitJson<'a> {
     pub warnings: &'a [String],
     pub multistart: Option<&'a MultiStartSummary>,
     pub details: &'a [ParamReport],
-    /// Wall time of the fit [s] (filled by the caller; `None` when not measured).
+    /// Wall time of the fit in seconds (filled by the caller; `None` when not measured).
     pub elapsed_s: Option<f64>,
 }
 
@@ -87,7 +87,11 @@ pub fn flat_parameters(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> BTree
 }
 
 /// The JSON document; `fixed` are the values of the fixed-parameter file (echoed).
-pub fn fit_json<'a>(fit: &'a DatasetFit, fixed: &'a BTreeMap<String, f64>, elapsed_s: Option<f64>) -> FitJson<'a> {
+pub fn fit_json<'a>(
+    fit: &'a DatasetFit,
+    fixed: &'a BTreeMap<String, f64>,
+    elapsed_s: Option<f64>,
+) -> FitJson<'a> {
     let r = &fit.result;
     let mut parameters = flat_parameters(fit, fixed);
     for s in fit.params.free_specs() {
@@ -99,7 +103,12 @@ pub fn fit_json<'a>(fit: &'a DatasetFit, fixed: &'a BTreeMap<String, f64>, elaps
         .runs
         .iter()
         .map(|(id, rr)| {
-            let m = |f: &dyn Fn(&super::ChannelResiduals) -> f64| rr.channels.iter().map(|(c, v)| (c.clone(), f(v))).collect::<BTreeMap<_, _>>();
+            let m = |f: &dyn Fn(&super::ChannelResiduals) -> f64| {
+                rr.channels
+                    .iter()
+                    .map(|(c, v)| (c.clone(), f(v)))
+                    .collect::<BTreeMap<_, _>>()
+            };
             (
                 id.clone(),
                 RunJson {
@@ -110,7 +119,11 @@ pub fn fit_json<'a>(fit: &'a DatasetFit, fixed: &'a BTreeMap<String, f64>, elaps
                     mean: m(&|c| c.mean),
                     max_abs: m(&|c| c.max_abs),
                     sigma: m(&|c| c.sigma),
-                    sigma_method: rr.channels.iter().map(|(c, v)| (c.clone(), v.sigma_method)).collect(),
+                    sigma_method: rr
+                        .channels
+                        .iter()
+                        .map(|(c, v)| (c.clone(), v.sigma_method))
+                        .collect(),
                     rho1: m(&|c| c.rho1),
                     n: rr.channels.iter().map(|(c, v)| (c.clone(), v.n)).collect(),
                 },
@@ -127,7 +140,11 @@ pub fn fit_json<'a>(fit: &'a DatasetFit, fixed: &'a BTreeMap<String, f64>, elaps
         fixed,
         stderr: &r.stderr,
         ci95: &r.ci95,
-        identifiable: r.details.iter().map(|d| (d.key.clone(), d.identifiable)).collect(),
+        identifiable: r
+            .details
+            .iter()
+            .map(|d| (d.key.clone(), d.identifiable))
+            .collect(),
         correlation: &r.correlation,
         covariance: &r.covariance,
         runs,
@@ -176,9 +193,18 @@ pub fn param_toml(fit: &DatasetFit, fixed: &BTreeMap<String, f64>, header: &str)
         let _ = writeln!(s, "# {line}");
     }
     let r = &fit.result;
-    let free: std::collections::BTreeSet<&str> = fit.params.free_specs().filter(|p| p.group.is_none()).map(|p| p.symbol.as_str()).collect();
+    let free: std::collections::BTreeSet<&str> = fit
+        .params
+        .free_specs()
+        .filter(|p| p.group.is_none())
+        .map(|p| p.symbol.as_str())
+        .collect();
     for (k, v) in flat_parameters(fit, fixed) {
-        let how = if free.contains(k.as_str()) { "fitted" } else { "fixed" };
+        let how = if free.contains(k.as_str()) {
+            "fitted"
+        } else {
+            "fixed"
+        };
         let _ = writeln!(s, "{k} = {}  # {} ({how})", fmt_f64(v), unit(&k));
     }
     let shared: Vec<&ParamReport> = r.details.iter().filter(|d| d.group.is_none()).collect();
@@ -230,10 +256,18 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
         if fit.training.len() == 1 { "" } else { "s" },
         fit.runs.len(),
         r.n_data,
-        if fit.effects.is_empty() { "none".to_string() } else { fit.effects.join(",") }
+        if fit.effects.is_empty() {
+            "none".to_string()
+        } else {
+            fit.effects.join(",")
+        }
     );
     if !fixed.is_empty() {
-        let _ = writeln!(s, "fixed from file: {}", fixed.keys().cloned().collect::<Vec<_>>().join(", "));
+        let _ = writeln!(
+            s,
+            "fixed from file: {}",
+            fixed.keys().cloned().collect::<Vec<_>>().join(", ")
+        );
     }
     if let Some(ms) = &r.multistart {
         let _ = writeln!(
@@ -248,17 +282,33 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
             ms.n_equivalent
         );
         for (k, [lo, hi]) in &ms.equivalent_spread {
-            if lo != hi {
-                let _ = writeln!(s, "  spread of equivalent optima: {k} {} .. {}", show(*lo), show(*hi));
+            if (hi - lo).abs() > 1e-6 * lo.abs().max(hi.abs()) {
+                let _ = writeln!(
+                    s,
+                    "  spread of equivalent optima: {k} {} .. {}",
+                    show(*lo),
+                    show(*hi)
+                );
             }
         }
     }
     let _ = writeln!(s);
-    let _ = writeln!(s, "{:<14} {:>13} {:>11} {:>27}  {:<16} {}", "parameter", "value", "stderr", "95 % interval (profile)", "unit", "note");
+    let _ = writeln!(
+        s,
+        "{:<14} {:>13} {:>11} {:>27}  {:<16} note",
+        "parameter", "value", "stderr", "95 % interval (profile)", "unit"
+    );
     for d in &r.details {
         let ci = |e: Option<f64>| e.map(show).unwrap_or_else(|| "open".into());
         let note = if let Some(b) = d.at_bound {
-            format!("at {} bound", if b == crate::fit::Side::Lower { "lower" } else { "upper" })
+            format!(
+                "at {} bound",
+                if b == crate::fit::Side::Lower {
+                    "lower"
+                } else {
+                    "upper"
+                }
+            )
         } else if !d.identifiable {
             "NOT IDENTIFIABLE".into()
         } else {
@@ -269,7 +319,9 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
             "{:<14} {:>13} {:>11} {:>27}  {:<16} {}",
             d.key,
             show(d.value),
-            d.stderr.map(|e| format!("{e:.3e}")).unwrap_or_else(|| "-".into()),
+            d.stderr
+                .map(|e| format!("{e:.3e}"))
+                .unwrap_or_else(|| "-".into()),
             format!("[{}, {}]", ci(d.ci95[0]), ci(d.ci95[1])),
             unit(&d.symbol),
             note
@@ -305,8 +357,16 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
         r.evaluations,
         if fit.passes == 2 { ", second pass reweighted by the first pass's residuals" } else { "" }
     );
-    let _ = writeln!(s, "log-likelihood {:.3e}, AIC {:.6e}, BIC {:.6e} (k = {})", fit.info.loglik, fit.info.aic, fit.info.bic, fit.info.k);
-    let chans: std::collections::BTreeSet<&String> = fit.runs.values().flat_map(|rr| rr.channels.keys()).collect();
+    let _ = writeln!(
+        s,
+        "log-likelihood {:.3e}, AIC {:.6e}, BIC {:.6e} (k = {}; scaled by n_eff: compare models with the same weights and n_eff)",
+        fit.info.loglik, fit.info.aic, fit.info.bic, fit.info.k
+    );
+    let chans: std::collections::BTreeSet<&String> = fit
+        .runs
+        .values()
+        .flat_map(|rr| rr.channels.keys())
+        .collect();
     let _ = writeln!(s, "\nper-run residuals (model - data), RMS in SI units [weighted RMS, lag-1 autocorrelation]:");
     let mut head = format!("{:<24}", "run");
     for ch in &chans {
@@ -314,13 +374,19 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
     }
     let _ = writeln!(s, "{head}");
     for (id, rr) in &fit.runs {
-        let mut line = format!("{:<24}", format!("{id}{}", if rr.training { "" } else { " (held out)" }));
+        let mut line = format!(
+            "{:<24}",
+            format!("{id}{}", if rr.training { "" } else { " (held out)" })
+        );
         if let Some(e) = &rr.error {
             line.push_str(&format!(" simulation failed: {e}"));
         } else {
             for ch in &chans {
                 match rr.channels.get(*ch) {
-                    Some(c) => line.push_str(&format!(" {:>32}", format!("{:.3e} [{:.2}, {:+.2}]", c.rms, c.weighted_rms, c.rho1))),
+                    Some(c) => line.push_str(&format!(
+                        " {:>32}",
+                        format!("{:.3e} [{:.2}, {:+.2}]", c.rms, c.weighted_rms, c.rho1)
+                    )),
                     None => line.push_str(&format!(" {:>32}", "-")),
                 }
             }
@@ -329,7 +395,13 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
     }
     let mut sig = String::new();
     for ch in &chans {
-        let v: Vec<f64> = fit.weights.channels.values().filter_map(|m| m.get(*ch)).map(|n| n.sigma).collect();
+        let v: Vec<f64> = fit
+            .weights
+            .channels
+            .values()
+            .filter_map(|m| m.get(*ch))
+            .map(|n| n.sigma)
+            .collect();
         if !v.is_empty() {
             let lo = v.iter().cloned().fold(f64::INFINITY, f64::min);
             let hi = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);

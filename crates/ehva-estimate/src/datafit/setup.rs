@@ -4,9 +4,10 @@
 //!   table or the caller's fixed file already knows:
 //!   - `servovalve_3way`: `x0S`, `x0T`, `K_QS`, `K_QT` (seed 000 Fig. 6: laps and flow
 //!     coefficients from no-load flow at several supply pressures). `i_0` is not in the set:
-//!     with both laps free it is exactly confounded with them (a null shift moves the PA opening
-//!     point by `+k_x di_0` and the AT one by `-k_x di_0`, as `x0S - k_x di_0`, `x0T + k_x di_0`
-//!     do), so freeing it only adds a singular direction.
+//!     with both laps free it is confounded with them (the openings depend on
+//!     `k_x i_0 + x0S` and `k_x i_0 - x0T` only), exactly while the spool stays below its
+//!     travel limit, and only through the few saturated samples beyond it (correlations
+//!     near 0.98 on bench-flow-3way), so freeing it adds a (near-)singular direction.
 //!   - `servovalve_4way`: the four laps `x_PA`, `x_AT`, `x_PB`, `x_BT`, the four coefficients
 //!     `K_PA`, `K_AT`, `K_PB`, `K_BT` and the spool gain `k_x`. With static tests alone the
 //!     flows depend on `K k_x` and `lap / k_x` only (below the travel limit), so a free `k_x`
@@ -46,7 +47,12 @@ pub struct BoundSpec {
 }
 
 const fn b(symbol: &'static str, lower: f64, upper: f64, scale: Scale) -> BoundSpec {
-    BoundSpec { symbol, lower, upper, scale }
+    BoundSpec {
+        symbol,
+        lower,
+        upper,
+        scale,
+    }
 }
 
 use Scale::{Linear as Lin, Log};
@@ -115,10 +121,16 @@ pub const DEFAULT_BOUNDS: &[BoundSpec] = &[
 pub enum SetupError {
     #[error("`{0}` is not a parameter symbol (MODEL.md section 4/5; `ehva params` lists them)")]
     UnknownSymbol(String),
-    #[error("`{0}` is fixed by the parameter file given to fix parameters; it cannot also be free")]
+    #[error(
+        "`{0}` is fixed by the parameter file given to fix parameters; it cannot also be free"
+    )]
     FreeAndFixed(String),
     #[error("`{symbol}` is set per run by {by} (run `{run}`); it cannot be fitted as a shared parameter (fit it per run, or drop it)")]
-    SetPerRun { symbol: String, run: String, by: String },
+    SetPerRun {
+        symbol: String,
+        run: String,
+        by: String,
+    },
     #[error("no default bounds for `{symbol}` (current value {value}); give them explicitly")]
     NoBounds { symbol: String, value: f64 },
     #[error("bounds of `{symbol}`: {reason}")]
@@ -141,9 +153,9 @@ pub enum SetupError {
 pub fn default_free(kind: DeviceKind) -> &'static [&'static str] {
     match kind {
         DeviceKind::ServovalveThreeWay => &["x0S", "x0T", "K_QS", "K_QT"],
-        DeviceKind::ServovalveFourWay => {
-            &["x_PA", "x_AT", "x_PB", "x_BT", "K_PA", "K_AT", "K_PB", "K_BT", "k_x"]
-        }
+        DeviceKind::ServovalveFourWay => &[
+            "x_PA", "x_AT", "x_PB", "x_BT", "K_PA", "K_AT", "K_PB", "K_BT", "k_x",
+        ],
         DeviceKind::ValveDrive => &["C", "F_t", "k_v", "E", "V0"],
     }
 }
@@ -153,13 +165,17 @@ pub fn default_bounds(symbol: &str) -> Option<(f64, f64, Scale)> {
     if let Some(bs) = DEFAULT_BOUNDS.iter().find(|b| b.symbol == symbol) {
         return Some((bs.lower, bs.upper, bs.scale));
     }
-    Effect::ALL.iter().flat_map(|e| e.params().iter()).find(|p| p.symbol == symbol).map(|p| {
-        let scale = match p.scale {
-            ehva_sim::effects::Scale::Linear => Scale::Linear,
-            ehva_sim::effects::Scale::Log => Scale::Log,
-        };
-        (p.lower, p.upper, scale)
-    })
+    Effect::ALL
+        .iter()
+        .flat_map(|e| e.params().iter())
+        .find(|p| p.symbol == symbol)
+        .map(|p| {
+            let scale = match p.scale {
+                ehva_sim::effects::Scale::Linear => Scale::Linear,
+                ehva_sim::effects::Scale::Log => Scale::Log,
+            };
+            (p.lower, p.upper, scale)
+        })
 }
 
 /// Whether `symbol` is a parameter symbol of the simulator (sections 4 and 5).
@@ -193,7 +209,12 @@ pub fn free_symbols(
             }
         }
         None => {
-            out.extend(default_free(ds.device.kind).iter().filter(|s| !known(s)).map(|s| s.to_string()));
+            out.extend(
+                default_free(ds.device.kind)
+                    .iter()
+                    .filter(|s| !known(s))
+                    .map(|s| s.to_string()),
+            );
         }
     }
     for e in effects.iter() {
@@ -204,22 +225,34 @@ pub fn free_symbols(
         }
     }
     if out.is_empty() {
-        let mut f: Vec<String> = default_free(ds.device.kind).iter().map(|s| s.to_string()).collect();
+        let mut f: Vec<String> = default_free(ds.device.kind)
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
         f.retain(|s| known(s));
-        return Err(SetupError::NothingFree { kind: ds.device.kind.to_string(), fixed: f.join(", ") });
+        return Err(SetupError::NothingFree {
+            kind: ds.device.kind.to_string(),
+            fixed: f.join(", "),
+        });
     }
     Ok(out)
 }
 
 /// The symbols a run sets itself (`spring_preload_N` sets `F_0`; `[run.params]` keys), with
 /// what sets them.
-pub fn run_set_symbols(ds: &Dataset, run_index: usize) -> Result<BTreeMap<String, String>, SetupError> {
+pub fn run_set_symbols(
+    ds: &Dataset,
+    run_index: usize,
+) -> Result<BTreeMap<String, String>, SetupError> {
     let run = &ds.runs[run_index];
     let mut out = BTreeMap::new();
     if run.spring_preload_n().is_some() {
         out.insert("F_0".to_string(), "spring_preload_N".to_string());
     }
-    let ov = run_overrides(run).map_err(|e| SetupError::Run { run: run.id.clone(), reason: e.to_string() })?;
+    let ov = run_overrides(run).map_err(|e| SetupError::Run {
+        run: run.id.clone(),
+        reason: e.to_string(),
+    })?;
     for k in ov.keys() {
         out.insert(k.clone(), "[run.params]".to_string());
     }
@@ -256,16 +289,37 @@ pub fn param_set(
         }
         let current = model.params.get(s).expect("checked symbol");
         let (lo, hi, scale) = match (bounds.get(s), default_bounds(s)) {
-            (Some(&(lo, hi)), Some((_, _, sc))) => (lo, hi, if sc == Scale::Log && lo <= 0.0 { Scale::Linear } else { sc }),
+            (Some(&(lo, hi)), Some((_, _, sc))) => (
+                lo,
+                hi,
+                if sc == Scale::Log && lo <= 0.0 {
+                    Scale::Linear
+                } else {
+                    sc
+                },
+            ),
             (Some(&(lo, hi)), None) => (lo, hi, if lo > 0.0 { Scale::Log } else { Scale::Linear }),
             (None, Some(d)) => d,
-            (None, None) if current.is_finite() && current > 0.0 => (current / 10.0, current * 10.0, Scale::Log),
-            (None, None) => return Err(SetupError::NoBounds { symbol: s.clone(), value: current }),
+            (None, None) if current.is_finite() && current > 0.0 => {
+                (current / 10.0, current * 10.0, Scale::Log)
+            }
+            (None, None) => {
+                return Err(SetupError::NoBounds {
+                    symbol: s.clone(),
+                    value: current,
+                })
+            }
         };
         if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-            return Err(SetupError::BadBounds { symbol: s.clone(), reason: format!("need finite lower < upper, got [{lo}, {hi}]") });
+            return Err(SetupError::BadBounds {
+                symbol: s.clone(),
+                reason: format!("need finite lower < upper, got [{lo}, {hi}]"),
+            });
         }
-        let inside = current.is_finite() && current >= lo && current <= hi && !(scale == Scale::Log && current <= 0.0);
+        let inside = current.is_finite()
+            && current >= lo
+            && current <= hi
+            && !(scale == Scale::Log && current <= 0.0);
         let start = if inside {
             current
         } else if scale == Scale::Log {
@@ -284,7 +338,11 @@ pub fn param_set(
         } else {
             for &ri in training {
                 if let Some(by) = run_set_symbols(ds, ri)?.get(s) {
-                    return Err(SetupError::SetPerRun { symbol: s.clone(), run: ds.runs[ri].id.clone(), by: by.clone() });
+                    return Err(SetupError::SetPerRun {
+                        symbol: s.clone(),
+                        run: ds.runs[ri].id.clone(),
+                        by: by.clone(),
+                    });
                 }
             }
             specs.push(base);

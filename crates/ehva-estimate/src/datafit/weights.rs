@@ -70,7 +70,10 @@ impl Weights {
     }
 
     pub fn set(&mut self, run: &str, channel: &str, noise: ChannelNoise) {
-        self.channels.entry(run.to_string()).or_default().insert(channel.to_string(), noise);
+        self.channels
+            .entry(run.to_string())
+            .or_default()
+            .insert(channel.to_string(), noise);
     }
 }
 
@@ -84,7 +87,10 @@ pub fn quantisation_step(y: &[f64]) -> Option<f64> {
     if v.len() < 8 {
         return None;
     }
-    let q = v.windows(2).map(|w| w[1] - w[0]).fold(f64::INFINITY, f64::min);
+    let q = v
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .fold(f64::INFINITY, f64::min);
     if !(q > 0.0 && q.is_finite()) {
         return None;
     }
@@ -104,14 +110,28 @@ pub fn estimate_sigma(y: &[f64]) -> Option<ChannelNoise> {
         let floor = q / 12f64.sqrt();
         match d {
             Some(s) if s >= floor => {}
-            _ => return Some(ChannelNoise { sigma: floor, method: SigmaMethod::QuantisationFloor { step: q } }),
+            _ => {
+                return Some(ChannelNoise {
+                    sigma: floor,
+                    method: SigmaMethod::QuantisationFloor { step: q },
+                })
+            }
         }
     }
     if let Some(s) = d {
-        return Some(ChannelNoise { sigma: s, method: SigmaMethod::SecondDifferences });
+        return Some(ChannelNoise {
+            sigma: s,
+            method: SigmaMethod::SecondDifferences,
+        });
     }
-    let m = y.iter().filter(|x| x.is_finite()).fold(0.0f64, |a, x| a.max(x.abs()));
-    (m > 0.0).then_some(ChannelNoise { sigma: 1e-3 * m, method: SigmaMethod::RelativeFallback })
+    let m = y
+        .iter()
+        .filter(|x| x.is_finite())
+        .fold(0.0f64, |a, x| a.max(x.abs()));
+    (m > 0.0).then_some(ChannelNoise {
+        sigma: 1e-3 * m,
+        method: SigmaMethod::RelativeFallback,
+    })
 }
 
 /// Weights of every fitted channel of the runs `runs` from the data (see the module docs);
@@ -127,7 +147,10 @@ pub fn data_weights(
         let run = &ds.runs[ri];
         for ch in fitted_channels(run) {
             let noise = match given.get(ch) {
-                Some(&s) => ChannelNoise { sigma: s, method: SigmaMethod::Given },
+                Some(&s) => ChannelNoise {
+                    sigma: s,
+                    method: SigmaMethod::Given,
+                },
                 None => {
                     let y = run.table.get(ch).expect("fitted channel is measured");
                     estimate_sigma(y).ok_or_else(|| super::SetupError::Run {
@@ -141,7 +164,10 @@ pub fn data_weights(
     }
     for (ch, s) in given {
         if !(s.is_finite() && *s > 0.0) {
-            return Err(super::SetupError::Channel { channel: ch.clone(), reason: format!("sigma {s} must be a positive number") });
+            return Err(super::SetupError::Channel {
+                channel: ch.clone(),
+                reason: format!("sigma {s} must be a positive number"),
+            });
         }
     }
     Ok(w)
@@ -151,7 +177,10 @@ pub fn data_weights(
 /// of the free parameters; falls back to `previous` when undefined (e.g. a perfect fit).
 pub fn sigma_from_fit(residuals: &[f64], n_params: f64, previous: ChannelNoise) -> ChannelNoise {
     match sigma_from_residuals(residuals, n_params) {
-        Some(s) => ChannelNoise { sigma: s, method: SigmaMethod::Residuals },
+        Some(s) => ChannelNoise {
+            sigma: s,
+            method: SigmaMethod::Residuals,
+        },
         None => previous,
     }
 }
@@ -179,9 +208,14 @@ mod tests {
         assert!((n.sigma / 3e-6 - 1.0).abs() < 0.12, "{}", n.sigma);
         // a slow ramp read without noise: the differences see only rare steps, the floor
         // q/sqrt(12) applies
-        let coarse: Vec<f64> = (0..3000).map(|i| (i as f64 * 1e-8 / q).round() * q).collect();
+        let coarse: Vec<f64> = (0..3000)
+            .map(|i| (i as f64 * 1e-8 / q).round() * q)
+            .collect();
         let n = estimate_sigma(&coarse).unwrap();
-        assert!(matches!(n.method, SigmaMethod::QuantisationFloor { .. }), "{n:?}");
+        assert!(
+            matches!(n.method, SigmaMethod::QuantisationFloor { .. }),
+            "{n:?}"
+        );
         assert!((n.sigma - q / 12f64.sqrt()).abs() < 1e-12);
         // continuous data is not mistaken for a grid
         let cont: Vec<f64> = (0..100).map(|_| rng.normal()).collect();
