@@ -14,7 +14,7 @@
 //! The report and `screenshot.png` stay in `target/tmp/ehva-report-browser/` for a look.
 //! Without the browser the test prints a notice and passes, unless `EHVA_REQUIRE_BROWSER=1`.
 
-mod support;
+pub(crate) mod support;
 
 use serde_json::Value;
 use support::{browser_paths, png, Driver};

@@ -216,6 +216,10 @@ fn bad_input_exits_2_and_writes_nothing() {
         assert!(!stderr(&o).contains("panicked"), "{}", stderr(&o));
         assert!(!p.exists(), "{extra:?} wrote {}", p.display());
     }
+    // an input set has nothing to fit
+    let o = ehva(["fit", "datasets/seed000-fig7", "--quiet"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("inputs-only"), "{}", stderr(&o));
     // a dataset kind's default set fully fixed
     let all = d.join("all.toml");
     std::fs::write(&all, "x0S = 2e-5\nx0T = 1e-5\nK_QS = 6e-4\nK_QT = 6e-4\n").unwrap();
@@ -259,4 +263,29 @@ fn a_fit_that_does_not_converge_exits_1_and_leaves_earlier_output_alone() {
         "# earlier\nx0S = 1e-5\n"
     );
     assert!(!j.exists());
+}
+
+#[test]
+fn same_result_with_any_thread_count() {
+    let d = tmp("fit-threads");
+    let mut docs = Vec::new();
+    for t in ["1", "2"] {
+        let j = d.join(format!("t{t}.json"));
+        let o = ehva([
+            "fit",
+            "datasets/bench-flow-3way",
+            "--starts",
+            "4",
+            "--quiet",
+            "--threads",
+            t,
+            "--json",
+            &s(&j),
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        let mut v = json(&j);
+        v.as_object_mut().unwrap().remove("elapsed_s");
+        docs.push(v);
+    }
+    assert_eq!(docs[0], docs[1]);
 }

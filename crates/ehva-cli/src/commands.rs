@@ -34,7 +34,9 @@ pub fn validate(dir: &Path) -> Result<i32> {
         }
     }
     if ds.meta.inputs_only() {
-        println!("inputs only: no measured columns required (for `ehva simulate`, not for fitting)");
+        println!(
+            "inputs only: no measured columns required (for `ehva simulate`, not for fitting)"
+        );
     }
     println!("ok: {} is a valid ehva-dataset/1 dataset", dir.display());
     Ok(0)

@@ -443,15 +443,15 @@ impl DatasetFit {
         self.params.free_values()
     }
 
-    /// The base parameters with the shared free values applied (what `--fix` would pass on).
-    pub fn shared_params(&self, model: &Model) -> Params {
+    /// `model`'s parameters with the shared free values applied (what `--fix` would pass on).
+    pub fn shared_params(&self, model: &Model) -> Result<Params, ehva_sim::SimError> {
         let mut p = model.params.clone();
         for s in self.params.free_specs() {
             if s.group.is_none() {
-                p.set(&s.symbol, s.value).expect("fitted symbol");
+                p.set(&s.symbol, s.value)?;
             }
         }
-        p
+        Ok(p)
     }
 }
 
@@ -648,7 +648,7 @@ pub fn explain_flags(r: &FitResult) -> Vec<String> {
         .iter()
         .map(|f| match f {
             Flag::NotConverged { status } => format!("not converged: {status}"),
-            Flag::AtBound { symbol, side: s, value } => format!("{symbol} = {value:e} sits on its {} bound: no standard error; the others' are conditional on it", side(s)),
+            Flag::AtBound { symbol, side: s, value } => format!("{symbol} = {value:.4e} sits on its {} bound: no standard error; the others' are conditional on it", side(s)),
             Flag::SingularDirection { symbols, singular_value_ratio } => format!(
                 "non-identifiable combination of {} (singular value ratio {singular_value_ratio:.1e}): the data cannot tell them apart; fix some of them",
                 symbols.join(", ")

@@ -9,7 +9,8 @@
 //!   `details` (per-parameter reports with profiles).
 //! * [`param_toml`]: a flat `symbol = value` file of the fitted shared parameters and the fixed
 //!   ones passed in (so it can be passed on as the next fit's fixed file), then tables that a
-//!   parameter-file reader ignores: `[stderr]`, `[ci95]` (open ends as `"open"`) and
+//!   parameter-file reader ignores: `[stderr]`, `[ci95]` (open ends as `"open"`; absent when
+//!   profiles were not computed) and
 //!   `[per_run.<id>]` for per-run estimates.
 
 use std::collections::BTreeMap;
@@ -216,7 +217,7 @@ pub fn param_toml(fit: &DatasetFit, fixed: &BTreeMap<String, f64>, header: &str)
     }
     let _ = writeln!(s, "\n[ci95]  # profile-likelihood 95 % intervals, \"open\" where the profile stays below the threshold");
     let end = |e: Option<f64>| e.map(fmt_f64).unwrap_or_else(|| "\"open\"".into());
-    for d in &shared {
+    for d in shared.iter().filter(|d| d.profile.is_some()) {
         let _ = writeln!(s, "{} = [{}, {}]", d.key, end(d.ci95[0]), end(d.ci95[1]));
     }
     let mut per_run: BTreeMap<&str, Vec<&ParamReport>> = BTreeMap::new();
@@ -322,7 +323,11 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
             d.stderr
                 .map(|e| format!("{e:.3e}"))
                 .unwrap_or_else(|| "-".into()),
-            format!("[{}, {}]", ci(d.ci95[0]), ci(d.ci95[1])),
+            if d.profile.is_some() {
+                format!("[{}, {}]", ci(d.ci95[0]), ci(d.ci95[1]))
+            } else {
+                "(not profiled)".to_string()
+            },
             unit(&d.symbol),
             note
         );
