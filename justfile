@@ -4,7 +4,11 @@ default: test
 
 # The quick-start main job on bundled data.
 quickstart:
-    cargo run --release -- simulate datasets/seed000-fig7 --out out/seed000-fig7
+    cargo run --release -- run experiments/seed000-fig8.toml
+
+# The residual gate over every study (what CI runs after the tests).
+check:
+    cargo run --release -- check experiments/
 
 # Every test (what CI runs).
 test:

@@ -2,6 +2,8 @@
 mod browser;
 mod cli;
 mod common;
+mod diagnose;
 mod fit;
 mod seeds;
 mod sim;
+mod study;

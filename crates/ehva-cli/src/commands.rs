@@ -42,6 +42,32 @@ pub fn validate(dir: &Path) -> Result<i32> {
     Ok(0)
 }
 
+/// Reads a `--fix` parameter file (if any) into the model; a note for every value that
+/// overrides the dataset's `[device]` table. Returns the fixed values.
+pub fn apply_fix_file(
+    path: Option<&Path>,
+    ds: &Dataset,
+    model: &mut Model,
+    notes: &mut Vec<String>,
+) -> Result<std::collections::BTreeMap<String, f64>> {
+    let Some(path) = path else {
+        return Ok(Default::default());
+    };
+    let f = paramfile::read(path)?;
+    for (k, v) in &f {
+        if let Some(dv) = ds.device.params.get(k) {
+            if dv != v {
+                notes.push(format!(
+                    "{}: `{k}` = {v} overrides the dataset's [device] value {dv}",
+                    path.display()
+                ));
+            }
+        }
+    }
+    paramfile::apply(&mut model.params, &f);
+    Ok(f)
+}
+
 /// The model of `--params/--effects/--servovalve/--rtol` for a dataset: workbench defaults,
 /// then the dataset's `[device]` (known values), then the parameter file.
 pub fn build_model(args: &ModelArgs, ds: &Dataset) -> Result<(Model, Vec<String>)> {

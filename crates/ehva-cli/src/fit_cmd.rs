@@ -5,16 +5,15 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Args;
 
 use ehva_estimate::datafit::{self, output, DataFitError, DataFitOptions};
-use ehva_estimate::{MultiStartOptions, Phase, Progress};
+use ehva_estimate::MultiStartOptions;
 
-use crate::{commands, outdir, paramfile, InputError, ModelArgs};
+use crate::{commands, outdir, InputError, ModelArgs};
 
 #[derive(Args, Debug)]
 pub struct FitArgs {
@@ -128,46 +127,6 @@ fn fit_error(e: DataFitError) -> anyhow::Error {
     }
 }
 
-/// Progress bars per phase of the estimation core.
-struct Bars {
-    quiet: bool,
-    /// The current phase, its total, the units shown as done, and its bar.
-    state: Mutex<Option<(Phase, usize, usize, crate::progress::Progress)>>,
-}
-
-impl Bars {
-    fn update(&self, p: Progress) {
-        let mut st = self.state.lock().unwrap_or_else(|e| e.into_inner());
-        let same = matches!(&*st, Some((ph, total, _, _)) if *ph == p.phase && *total == p.total);
-        if !same {
-            if let Some((_, _, _, bar)) = st.take() {
-                bar.finish();
-            }
-            let label = format!("fit: {}", datafit::phase_label(p.phase));
-            *st = Some((
-                p.phase,
-                p.total,
-                0,
-                crate::progress::Progress::new(&label, p.total, self.quiet),
-            ));
-        }
-        if let Some((_, _, done, bar)) = &mut *st {
-            // calls come from several threads: only ever move forward
-            if p.done > *done {
-                bar.inc(p.done - *done);
-                *done = p.done;
-            }
-        }
-    }
-
-    fn finish(&self) {
-        let mut st = self.state.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some((_, _, _, bar)) = st.take() {
-            bar.finish();
-        }
-    }
-}
-
 pub fn fit(a: &FitArgs) -> Result<i32> {
     let (ds, _) = commands::load_dataset(&a.dir)?;
     if ds.meta.inputs_only() {
@@ -185,24 +144,7 @@ pub fn fit(a: &FitArgs) -> Result<i32> {
             .unwrap_or(ehva_sim::drive::SimOptions::default().rtol),
     };
     let (mut model, mut notes) = commands::build_model(&model_args, &ds)?;
-    let fixed: BTreeMap<String, f64> = match &a.fix {
-        Some(path) => {
-            let f = paramfile::read(path)?;
-            for (k, v) in &f {
-                if let Some(dv) = ds.device.params.get(k) {
-                    if dv != v {
-                        notes.push(format!(
-                            "{}: `{k}` = {v} overrides the dataset's [device] value {dv}",
-                            path.display()
-                        ));
-                    }
-                }
-            }
-            paramfile::apply(&mut model.params, &f);
-            f
-        }
-        None => BTreeMap::new(),
-    };
+    let fixed = commands::apply_fix_file(a.fix.as_deref(), &ds, &mut model, &mut notes)?;
     let fixed_set: BTreeSet<String> = fixed.keys().cloned().collect();
 
     // training runs
@@ -329,10 +271,7 @@ pub fn fit(a: &FitArgs) -> Result<i32> {
         );
     }
 
-    let bars = Bars {
-        quiet: a.quiet,
-        state: Mutex::new(None),
-    };
+    let bars = crate::progress::PhaseBars::new("fit", a.quiet);
     let t0 = Instant::now();
     let result = datafit::fit_dataset(&model, &ds, &set, &training, &opts, &|p| bars.update(p));
     bars.finish();

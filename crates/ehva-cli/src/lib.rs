@@ -5,10 +5,12 @@
 //! file, row and column where the input has them; no panic or backtrace reaches the user.
 
 mod commands;
+mod diagnose_cmd;
 mod fit_cmd;
 pub mod outdir;
 pub mod paramfile;
 pub mod progress;
+pub mod study;
 
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -63,6 +65,31 @@ enum Command {
     /// [stderr] and [ci95] tables) for use as the next fit's --fix; --json the full result.
     /// Nothing is written when the fit fails (exit 1) or the input is bad (exit 2).
     Fit(Box<fit_cmd::FitArgs>),
+    /// Diagnose what the fitted model gets wrong, name the cause, extend it, measure the gain.
+    ///
+    /// Fits the baseline (holding --fix), shows per run and channel the RMS, bias, residual
+    /// whiteness, cross-correlation with input and model states and the error per phase of
+    /// the cycle; screens every applicable effect of the MODEL.md section 4 catalogue, refits
+    /// the most promising and adds them by forward selection while a boundary-corrected
+    /// likelihood-ratio test, AIC, BIC and leave-one-run-out prediction agree; reports
+    /// ambiguous pairs with the experiment that separates them, or "no discrepancy found".
+    /// Summary on stdout, progress on stderr; --json, --report DIR and --out write results.
+    Diagnose(diagnose_cmd::DiagnoseArgs),
+    /// Run a study file: its fits, simulations and diagnoses in order, then write the report.
+    ///
+    /// A study (`experiments/<study>.toml`, format in docs/STUDIES.md) names datasets, the
+    /// model, what is fixed (also from earlier stages: `fix_from`), fitted and diagnosed, the
+    /// figures and the residual thresholds. Writes reports/<study>/ (or --out): index.html
+    /// (self-contained), summary.md, the figures as .svg and results.json; prints a threshold
+    /// block from the measured residual RMS. A failed run overwrites nothing.
+    Run(study::RunArgs),
+    /// The residual gate: re-run the studies' gated fits (no profiles, no figures) and compare
+    /// each residual RMS with its threshold.
+    ///
+    /// PATH is a folder of study files (default experiments/) or one study file. Exit 0 with
+    /// one line per threshold when all hold; 1 naming study, stage, run, channel and margin
+    /// when an RMS exceeds its limit; 2 for a bad study file (file and key named).
+    Check(study::CheckArgs),
     /// List the effect catalogue (MODEL.md section 4): names, domain, parameters and nulls.
     Effects,
     /// List the parameter symbols (MODEL.md section 5) with units and defaults.
@@ -123,6 +150,9 @@ where
         Command::Validate { dir } => commands::validate(&dir),
         Command::Simulate(a) => commands::simulate(&a),
         Command::Fit(a) => fit_cmd::fit(&a),
+        Command::Diagnose(a) => diagnose_cmd::run(&a),
+        Command::Run(a) => study::run(&a),
+        Command::Check(a) => study::check(&a),
         Command::Effects => commands::effects(),
         Command::Params => commands::params(),
     };

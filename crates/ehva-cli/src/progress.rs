@@ -5,6 +5,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
 
+use ehva_estimate::datafit;
+use ehva_estimate::{Phase, Progress as EstProgress};
+
 pub struct Progress {
     label: String,
     total: usize,
@@ -87,6 +90,53 @@ impl Progress {
         if !self.quiet && self.tty {
             let mut e = std::io::stderr().lock();
             let _ = writeln!(e);
+        }
+    }
+}
+
+/// Progress bars per phase of the estimation core (one line per phase off a terminal).
+pub struct PhaseBars {
+    quiet: bool,
+    label: String,
+    state: Mutex<Option<(Phase, usize, usize, Progress)>>,
+}
+
+impl PhaseBars {
+    pub fn new(label: &str, quiet: bool) -> Self {
+        PhaseBars {
+            quiet,
+            label: label.to_string(),
+            state: Mutex::new(None),
+        }
+    }
+
+    pub fn update(&self, p: EstProgress) {
+        let mut st = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        let same = matches!(&*st, Some((ph, total, _, _)) if *ph == p.phase && *total == p.total);
+        if !same {
+            if let Some((_, _, _, bar)) = st.take() {
+                bar.finish();
+            }
+            let label = format!("{}: {}", self.label, datafit::phase_label(p.phase));
+            *st = Some((
+                p.phase,
+                p.total,
+                0,
+                Progress::new(&label, p.total, self.quiet),
+            ));
+        }
+        if let Some((_, _, done, bar)) = &mut *st {
+            if p.done > *done {
+                bar.inc(p.done - *done);
+                *done = p.done;
+            }
+        }
+    }
+
+    pub fn finish(&self) {
+        let mut st = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, _, _, bar)) = st.take() {
+            bar.finish();
         }
     }
 }

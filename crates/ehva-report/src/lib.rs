@@ -21,6 +21,7 @@
 //! Display units (mm, ms, L/min, bar or MPa, mA, m/s, m/s²) are chosen per axis by
 //! [`units::Axis`]; inputs are always SI.
 
+mod compact;
 pub mod demo;
 pub mod figures;
 pub mod html;

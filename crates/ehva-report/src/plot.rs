@@ -12,8 +12,8 @@ use plotters::style::Color as _;
 use serde::{Deserialize, Serialize};
 
 use crate::series::{
-    decimate_line, decimate_points, finite_runs, Band, Color, Glyph, LegendEntry, RefLine, Series,
-    SeriesStyle,
+    decimate_line, decimate_points, finite_runs, Band, Color, Glyph, LegendEntry, Px, RefLine,
+    Series, SeriesStyle,
 };
 use crate::ticks::{axis_exponent, format_tick, tick_decimals};
 use crate::units::Axis;
@@ -281,15 +281,9 @@ where
 }
 
 fn add_svg_title(svg: String, title: &str) -> String {
-    // Drop attributes that restate SVG defaults (a third of a marker's bytes).
-    let svg = svg
-        .replace(" opacity=\"1\"", "")
-        .replace(" stroke=\"none\" stroke-width=\"1\"", " stroke=\"none\"")
-        // Round joins: thick noisy lines get no miter spikes.
-        .replace(
-            "<polyline fill=\"none\"",
-            "<polyline fill=\"none\" stroke-linejoin=\"round\"",
-        );
+    // Defaults dropped, shared attributes grouped; round line joins (set on the root there):
+    // thick noisy lines get no miter spikes.
+    let svg = crate::compact::compact_svg(&svg);
     match svg.find('>') {
         Some(end) if svg.starts_with("<svg") => {
             let mut out = String::with_capacity(svg.len() + title.len() + 64);
@@ -853,9 +847,14 @@ pub(crate) fn draw_panel<'a>(
             }
         }
         for pts in &runs {
+            // Decimate on the pixels plotters will draw; the ranges above came from all data.
+            let px: Vec<Px> = pts.iter().map(|p| chart.backend_coord(p)).collect();
+            let pick =
+                |idx: Vec<usize>| -> Vec<(f64, f64)> { idx.into_iter().map(|i| pts[i]).collect() };
+            let markers = || pick(decimate_points(&px, max_markers));
             match pr.style {
                 SeriesStyle::Line | SeriesStyle::Dashed | SeriesStyle::LinePoints => {
-                    let line = decimate_line(pts, (x_lo, x_hi), plot_px.0);
+                    let line = pick(decimate_line(&px, plot_px.0));
                     if pr.style == SeriesStyle::Dashed {
                         chart
                             .draw_series(DashedLineSeries::new(line, 9, 6, c.stroke_width(sw)))
@@ -866,22 +865,22 @@ pub(crate) fn draw_panel<'a>(
                             .map_err(draw_err)?;
                     }
                     if pr.style == SeriesStyle::LinePoints {
-                        let m =
-                            decimate_points(pts, (x_lo, x_hi), (y_lo, y_hi), plot_px, max_markers);
                         chart
-                            .draw_series(m.into_iter().map(|q| Circle::new(q, 3, c.filled())))
+                            .draw_series(
+                                markers().into_iter().map(|q| Circle::new(q, 3, c.filled())),
+                            )
                             .map_err(draw_err)?;
                     }
                 }
                 SeriesStyle::Points => {
-                    let m = decimate_points(pts, (x_lo, x_hi), (y_lo, y_hi), plot_px, max_markers);
+                    let m = markers();
                     let r = if m.len() > 400 { 2 } else { 3 };
                     chart
                         .draw_series(m.into_iter().map(|q| Circle::new(q, r, c.filled())))
                         .map_err(draw_err)?;
                 }
                 SeriesStyle::Stems => {
-                    let m = decimate_points(pts, (x_lo, x_hi), (y_lo, y_hi), plot_px, max_markers);
+                    let m = markers();
                     let zero = clampy(0.0);
                     chart
                         .draw_series(m.iter().map(|&(x, y)| {
@@ -929,5 +928,82 @@ impl<'a> StripCoord<'a>
 {
     fn strip_coord_spec_ref(&self) -> Area<'a> {
         self.clone().strip_coord_spec()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The point lists of the drawn polylines with more than `min` points.
+    fn long_polylines(svg: &str, min: usize) -> Vec<Vec<(i32, i32)>> {
+        svg.split("points=\"")
+            .skip(1)
+            .map(|s| {
+                s[..s.find('"').unwrap()]
+                    .split_whitespace()
+                    .map(|p| {
+                        let (x, y) = p.split_once(',').unwrap();
+                        (x.parse().unwrap(), y.parse().unwrap())
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .filter(|l| l.len() > min)
+            .collect()
+    }
+
+    /// 20 000 samples of a noisy 1 mm sine over 1 s with a 5 mm spike at sample 12 345.
+    fn long_line(gap_at: Option<usize>) -> Series {
+        let n = 20_000;
+        let t: Vec<f64> = (0..n).map(|i| i as f64 / n as f64).collect();
+        let y: Vec<f64> = (0..n)
+            .map(|i| match i {
+                _ if Some(i) == gap_at => f64::NAN,
+                12_345 => 5e-3,
+                _ => 1e-3 * ((6.0 * t[i]).sin() + 0.05 * ((i * 7919) % 101) as f64 / 101.0),
+            })
+            .collect();
+        Series::line("trace", t, y)
+    }
+
+    fn figure(s: Series) -> Figure {
+        let p = Panel::new("", Axis::time_ms(), Axis::lift_mm()).with_series(s);
+        Figure::new("decimation", vec![p], 1)
+    }
+
+    #[test]
+    fn a_gap_still_breaks_a_decimated_line() {
+        let svg = figure(long_line(Some(8_000))).render().unwrap();
+        let lines = long_polylines(&svg, 50);
+        assert_eq!(lines.len(), 2, "one polyline each side of the NaN");
+        let (a, b) = (&lines[0], &lines[1]);
+        assert!(
+            a.len() + b.len() < 20_000 / 4,
+            "decimated: {}",
+            a.len() + b.len()
+        );
+        let a_end = a.iter().map(|p| p.0).max().unwrap();
+        let b_start = b.iter().map(|p| p.0).min().unwrap();
+        assert!(a_end <= b_start, "nothing joins across the gap");
+    }
+
+    #[test]
+    fn decimation_keeps_the_full_datas_range_and_spike_and_is_deterministic() {
+        let f = figure(long_line(None));
+        let prep = prepare_panel(&f.panels[0]);
+        assert!(prep.yr.1 > 5e-3 && prep.yr.1 < 6e-3, "{:?}", prep.yr);
+        let svg = f.render().unwrap();
+        assert_eq!(f.render().unwrap(), svg, "same input, same bytes");
+        let lines = long_polylines(&svg, 50);
+        assert_eq!(lines.len(), 1);
+        // The spike is the only point far above the sine: the drawn line still reaches it.
+        let top = lines[0].iter().map(|p| p.1).min().unwrap();
+        let second = {
+            let mut ys: Vec<i32> = lines[0].iter().map(|p| p.1).collect();
+            ys.sort_unstable();
+            ys.dedup();
+            ys[1]
+        };
+        assert!(second - top > 100, "spike at {top}, sine from {second}");
     }
 }

@@ -229,73 +229,114 @@ pub(crate) fn finite_runs(x: &[f64], y: &[f64]) -> Vec<Vec<(f64, f64)>> {
     runs
 }
 
-/// Min/max decimation of a line for display: consecutive points falling into the same pixel
-/// column (of `width_px` columns spanning `x_range`) are reduced to the first, the minimum,
-/// the maximum and the last of them, in their original order. The drawn envelope is the same
-/// as the full line's, and the output has at most four points per column and run.
-pub(crate) fn decimate_line(
-    pts: &[(f64, f64)],
-    x_range: (f64, f64),
-    width_px: u32,
-) -> Vec<(f64, f64)> {
-    let w = width_px.max(1) as f64;
-    if pts.len() <= 4 * width_px as usize || x_range.1 <= x_range.0 {
-        return pts.to_vec();
+/// A point's position on the canvas as plotters draws it (integer pixels; plotters maps
+/// every coordinate to whole pixels before writing the SVG).
+pub(crate) type Px = (i32, i32);
+
+/// A line is decimated only when it has more than this many points per pixel column of the
+/// plotting area; shorter lines are drawn as given.
+pub(crate) const LINE_POINTS_PER_COLUMN: usize = 4;
+
+/// Min/max (M4) decimation of a line for display, on the pixel positions plotters will draw
+/// (`px[i]` is point `i`'s): each run of consecutive points in the same pixel column is
+/// reduced to its first, lowest, highest and last point, in their original order; then the
+/// points that change nothing on screen are dropped (a repeat of the previous kept pixel, or a
+/// point on the straight segment between its kept neighbours, exact integer test). Buckets
+/// are the output's own pixel columns, so every point of a bucket is drawn at the same x and
+/// the stroke covers the same pixels as the full line's: peaks, steps and noise envelopes are
+/// unchanged. A line of at most [`LINE_POINTS_PER_COLUMN`] points per column (`columns`:
+/// width of the plotting area in px) is returned whole. Returns the kept indices, ascending.
+pub(crate) fn decimate_line(px: &[Px], columns: u32) -> Vec<usize> {
+    let n = px.len();
+    if n <= LINE_POINTS_PER_COLUMN * columns.max(1) as usize {
+        return (0..n).collect();
     }
-    let col = |x: f64| ((x - x_range.0) / (x_range.1 - x_range.0) * w).floor() as i64;
-    let mut out = Vec::with_capacity(4 * width_px as usize + 8);
+    let mut m4 = Vec::with_capacity(4 * columns as usize + 8);
     let mut i = 0;
-    while i < pts.len() {
-        let c = col(pts[i].0);
-        let mut j = i;
-        let (mut imin, mut imax) = (i, i);
-        while j + 1 < pts.len() && col(pts[j + 1].0) == c {
+    while i < n {
+        let col = px[i].0;
+        let (mut lo, mut hi, mut j) = (i, i, i);
+        while j + 1 < n && px[j + 1].0 == col {
             j += 1;
-            if pts[j].1 < pts[imin].1 {
-                imin = j;
+            if px[j].1 < px[lo].1 {
+                lo = j;
             }
-            if pts[j].1 > pts[imax].1 {
-                imax = j;
+            if px[j].1 > px[hi].1 {
+                hi = j;
             }
         }
-        let mut keep = [i, imin, imax, j];
+        let mut keep = [i, lo, hi, j];
         keep.sort_unstable();
-        let mut last = usize::MAX;
         for k in keep {
-            if k != last {
-                out.push(pts[k]);
-                last = k;
+            if m4.last() != Some(&k) {
+                m4.push(k);
             }
         }
         i = j + 1;
     }
+    drop_redundant(px, &m4)
+}
+
+/// `b` lies strictly inside the segment from `a` to `c` (collinear, same direction).
+fn inside_segment(a: Px, b: Px, c: Px) -> bool {
+    let (ux, uy) = (
+        i64::from(b.0) - i64::from(a.0),
+        i64::from(b.1) - i64::from(a.1),
+    );
+    let (vx, vy) = (
+        i64::from(c.0) - i64::from(b.0),
+        i64::from(c.1) - i64::from(b.1),
+    );
+    ux * vy == uy * vx && ux * vx + uy * vy > 0
+}
+
+/// The indices `idx` (ascending, into `px`) without the points a polyline through them does
+/// not need: repeats of the previous kept pixel, and points inside the straight segment
+/// joining their kept neighbours (a round join there draws nothing new).
+fn drop_redundant(px: &[Px], idx: &[usize]) -> Vec<usize> {
+    let mut out: Vec<usize> = Vec::with_capacity(idx.len());
+    for &i in idx {
+        let p = px[i];
+        if out.last().is_some_and(|&l| px[l] == p) {
+            continue;
+        }
+        while let [.., a, b] = out[..] {
+            if inside_segment(px[a], px[b], p) {
+                out.pop();
+            } else {
+                break;
+            }
+        }
+        out.push(i);
+    }
     out
 }
 
-/// Thins markers for display: one marker per cell of `cell_px` pixels (first one wins), the
-/// cell grown until at most `max_markers` remain.
-pub(crate) fn decimate_points(
-    pts: &[(f64, f64)],
-    x_range: (f64, f64),
-    y_range: (f64, f64),
-    size_px: (u32, u32),
-    max_markers: usize,
-) -> Vec<(f64, f64)> {
-    if pts.len() <= max_markers {
-        return pts.to_vec();
+/// Thins markers for display, on the pixel positions plotters will draw (`px[i]` is marker
+/// `i`'s). Nothing is dropped while there are at most `max_markers`. Beyond that, first the
+/// markers drawn on exactly the pixel of an earlier one of the series (identical circles,
+/// nothing visible is lost); if still more than `max_markers` remain, one marker per cell of
+/// 2 px, the cell grown by 1.5 until they fit (or the cell exceeds 64 px). The first marker
+/// of a pixel or cell wins; returns the kept indices, ascending.
+pub(crate) fn decimate_points(px: &[Px], max_markers: usize) -> Vec<usize> {
+    if px.len() <= max_markers {
+        return (0..px.len()).collect();
     }
-    let sx = size_px.0.max(1) as f64 / (x_range.1 - x_range.0).max(f64::MIN_POSITIVE);
-    let sy = size_px.1.max(1) as f64 / (y_range.1 - y_range.0).max(f64::MIN_POSITIVE);
+    let mut seen = std::collections::HashSet::new();
+    let exact: Vec<usize> = (0..px.len()).filter(|&i| seen.insert(px[i])).collect();
+    if exact.len() <= max_markers {
+        return exact;
+    }
     let mut cell = 2.0;
     loop {
         let mut seen = std::collections::HashSet::new();
-        let out: Vec<(f64, f64)> = pts
+        let out: Vec<usize> = exact
             .iter()
             .copied()
-            .filter(|&(x, y)| {
+            .filter(|&i| {
                 let key = (
-                    ((x - x_range.0) * sx / cell).floor() as i64,
-                    ((y - y_range.0) * sy / cell).floor() as i64,
+                    (f64::from(px[i].0) / cell).floor() as i64,
+                    (f64::from(px[i].1) / cell).floor() as i64,
                 );
                 seen.insert(key)
             })
@@ -328,45 +369,146 @@ mod tests {
         assert!(finite_runs(&[f64::NAN], &[1.0]).is_empty());
     }
 
-    #[test]
-    fn line_decimation_keeps_the_envelope() {
-        // 50k samples of a noisy sine on 500 columns.
+    /// plotters' own mapping of `v` in `lo..hi` onto `pixels` columns or rows.
+    fn to_px(v: f64, lo: f64, hi: f64, pixels: i32) -> i32 {
+        (f64::from(pixels) * (v - lo) / (hi - lo) + 1e-3).floor() as i32
+    }
+
+    /// `p` is drawn by the polyline through `line`: a vertex or on one of its segments.
+    fn on_polyline(line: &[Px], p: Px) -> bool {
+        line.contains(&p) || line.windows(2).any(|w| inside_segment(w[0], p, w[1]))
+    }
+
+    /// A noisy sine, 50k samples on 500 columns, with a one-sample spike up at 31 337 and
+    /// one down at 7 001.
+    fn spiky_sine() -> Vec<Px> {
         let n = 50_000;
-        let pts: Vec<(f64, f64)> = (0..n)
+        (0..n)
             .map(|i| {
-                let x = i as f64 / n as f64;
-                let spike = if i == 31_337 { 5.0 } else { 0.0 };
-                (
-                    x,
-                    (20.0 * x).sin() + 0.1 * ((i * 7919) % 101) as f64 / 101.0 + spike,
-                )
+                let x = i as f64 / (n - 1) as f64;
+                let spike = match i {
+                    31_337 => 5.0,
+                    7_001 => -4.0,
+                    _ => 0.0,
+                };
+                let y = (20.0 * x).sin() + 0.1 * ((i * 7919) % 101) as f64 / 101.0 + spike;
+                (to_px(x, 0.0, 1.0, 500), 300 - to_px(y, -5.0, 6.0, 300))
             })
-            .collect();
-        let d = decimate_line(&pts, (0.0, 1.0), 500);
-        assert!(d.len() <= 4 * 500 + 4, "{} points", d.len());
-        let max_full = pts.iter().map(|p| p.1).fold(f64::MIN, f64::max);
-        let min_full = pts.iter().map(|p| p.1).fold(f64::MAX, f64::min);
-        let max_d = d.iter().map(|p| p.1).fold(f64::MIN, f64::max);
-        let min_d = d.iter().map(|p| p.1).fold(f64::MAX, f64::min);
-        assert_eq!(max_full, max_d, "the spike survives");
-        assert_eq!(min_full, min_d);
-        assert!(d.windows(2).all(|w| w[0].0 <= w[1].0), "order kept");
-        assert_eq!(d.first(), pts.first());
-        assert_eq!(d.last(), pts.last());
-        // short lines are untouched
-        assert_eq!(decimate_line(&pts[..100], (0.0, 1.0), 500).len(), 100);
+            .collect()
     }
 
     #[test]
-    fn point_decimation_bounds_the_count() {
-        let pts: Vec<(f64, f64)> = (0..20_000)
+    fn line_decimation_keeps_each_columns_extremes_and_the_spikes() {
+        let px = spiky_sine();
+        let keep = decimate_line(&px, 500);
+        assert!(keep.len() <= 4 * 501, "{} points", keep.len());
+        assert!(keep.len() < px.len() / 10);
+        assert!(keep.windows(2).all(|w| w[0] < w[1]), "original order");
+        assert_eq!(keep.first(), Some(&0));
+        assert_eq!(keep.last(), Some(&(px.len() - 1)));
+        let line: Vec<Px> = keep.iter().map(|&i| px[i]).collect();
+        for spike in [31_337, 7_001] {
+            assert!(keep.contains(&spike), "spike {spike} kept as a vertex");
+        }
+        // Every column's lowest and highest pixel is still drawn.
+        let mut col = std::collections::BTreeMap::<i32, (i32, i32)>::new();
+        for &(x, y) in &px {
+            let e = col.entry(x).or_insert((y, y));
+            *e = (e.0.min(y), e.1.max(y));
+        }
+        for (&x, &(lo, hi)) in &col {
+            assert!(on_polyline(&line, (x, lo)), "column {x} min {lo}");
+            assert!(on_polyline(&line, (x, hi)), "column {x} max {hi}");
+            let kept = line.iter().filter(|p| p.0 == x).map(|p| p.1);
+            let (klo, khi) = kept.fold((i32::MAX, i32::MIN), |(a, b), y| (a.min(y), b.max(y)));
+            assert!(klo >= lo && khi <= hi, "column {x}: nothing new drawn");
+        }
+        // Deterministic.
+        assert_eq!(decimate_line(&px, 500), keep);
+    }
+
+    #[test]
+    fn line_decimation_reduces_each_column_to_first_min_max_last_in_order() {
+        // 10 columns x 8 points; per column y = [5, 9, 1, 7, 3, 8, 2, 6] shifted by 20 x.
+        let ys = [5, 9, 1, 7, 3, 8, 2, 6];
+        let px: Vec<Px> = (0..10)
+            .flat_map(|c| ys.iter().map(move |&y| (c, y + 20 * c)))
+            .collect();
+        let keep = decimate_line(&px, 10);
+        let expected: Vec<usize> = (0..10)
+            .flat_map(|c| [0, 1, 2, 7].map(|k| 8 * c + k))
+            .collect();
+        assert_eq!(keep, expected, "first, max, min, last per column, in order");
+    }
+
+    #[test]
+    fn short_lines_are_untouched() {
+        let px = spiky_sine();
+        let short = &px[..2000];
+        assert_eq!(decimate_line(short, 500), (0..2000).collect::<Vec<_>>());
+        // Repeated pixels too: at most 4 points per column is left alone.
+        let flat = vec![(3, 3); 40];
+        assert_eq!(decimate_line(&flat, 10), (0..40).collect::<Vec<_>>());
+        assert_eq!(decimate_line(&flat, 9), vec![0], "one pixel drawn once");
+        assert!(decimate_line(&[], 10).is_empty());
+    }
+
+    #[test]
+    fn redundant_points_are_exactly_those_on_a_straight_segment() {
+        let px: Vec<Px> = vec![
+            (0, 0),
+            (1, 0),
+            (1, 0),
+            (2, 0),
+            (3, 0),
+            (3, 1),
+            (3, 2),
+            (1, 2),
+        ];
+        let idx: Vec<usize> = (0..px.len()).collect();
+        assert_eq!(drop_redundant(&px, &idx), vec![0, 4, 6, 7]);
+        // A reversal on one line keeps its turning point; a diagonal drops its inner points.
+        let back: Vec<Px> = vec![(0, 0), (5, 0), (2, 0), (0, 1), (2, 3), (4, 5), (5, 5)];
+        assert_eq!(
+            drop_redundant(&back, &[0, 1, 2, 3, 4, 5, 6]),
+            vec![0, 1, 2, 3, 5, 6]
+        );
+        assert!(inside_segment((0, 0), (2, 1), (4, 2)));
+        assert!(!inside_segment((0, 0), (2, 1), (4, 3)));
+        assert!(!inside_segment((0, 0), (4, 2), (2, 1)), "beyond the end");
+    }
+
+    #[test]
+    fn point_thinning_drops_repeated_pixels_first_and_keeps_order() {
+        // 6000 markers on the 2000 pixels of a 50 x 40 grid, each pixel hit 3 times.
+        let px: Vec<Px> = (0..6000).map(|i: i32| (i % 50, (i / 50) % 40)).collect();
+        let keep = decimate_points(&px, 2500);
+        assert!(keep.windows(2).all(|w| w[0] < w[1]), "original order");
+        let kept: std::collections::HashSet<Px> = keep.iter().map(|&i| px[i]).collect();
+        assert_eq!(kept.len(), keep.len(), "one marker per pixel");
+        let all: std::collections::HashSet<Px> = px.iter().copied().collect();
+        assert_eq!(kept, all, "every drawn pixel kept");
+        for &i in &keep {
+            assert!(
+                !px[..i].contains(&px[i]),
+                "the first marker of a pixel wins"
+            );
+        }
+        // Under the budget nothing is dropped, repeats included.
+        assert_eq!(decimate_points(&px[..300], 300).len(), 300);
+    }
+
+    #[test]
+    fn point_thinning_bounds_the_count() {
+        let px: Vec<Px> = (0..20_000)
             .map(|i| {
                 let x = i as f64 / 20_000.0;
-                (x, x * x)
+                (to_px(x, 0.0, 1.0, 600), 400 - to_px(x * x, 0.0, 1.0, 400))
             })
             .collect();
-        let d = decimate_points(&pts, (0.0, 1.0), (0.0, 1.0), (600, 400), 1500);
-        assert!(d.len() <= 1500 && d.len() > 100, "{}", d.len());
-        assert_eq!(d[0], pts[0]);
+        let d = decimate_points(&px, 500);
+        assert!(d.len() <= 500 && d.len() > 100, "{}", d.len());
+        assert_eq!(d[0], 0);
+        assert!(d.windows(2).all(|w| w[0] < w[1]));
     }
 }
