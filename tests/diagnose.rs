@@ -608,6 +608,34 @@ fn diagnose_json_report_and_fix() {
     assert!(v["gain"]["runs"]["AT_2MPa"]["q_m3s"]["heldout_rms_final"].is_f64());
     let md = std::fs::read_to_string(rep.join("summary.md")).unwrap();
     assert!(md.contains("# Diagnosis of") && md.contains("hysteresis"));
+    // the HTML page carries the diagnosis's figures inline and beside it
+    let html = std::fs::read_to_string(rep.join("index.html")).unwrap();
+    assert!(
+        html.contains("Verdict: found hysteresis"),
+        "index.html verdict"
+    );
+    for f in [
+        "diagnosis-candidates-step1.svg",
+        "diagnosis-flow-characteristics.svg",
+    ] {
+        assert!(rep.join(f).is_file(), "{f} missing");
+    }
+    assert!(html.matches("<svg").count() >= 4, "figures inline");
+    // deterministic: the same command writes the same bytes (no timings in files)
+    let again = root.join("again.json");
+    let o = ehva([
+        "diagnose",
+        dir.to_str().unwrap(),
+        "--json",
+        again.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert_eq!(
+        std::fs::read(&again).unwrap(),
+        std::fs::read(rep.join("diagnosis.json")).unwrap(),
+        "diagnosis JSON differs between two identical runs"
+    );
     // the final parameters hold the hysteresis; fixing its width makes it known, and then
     // nothing is left to find
     let toml = std::fs::read_to_string(&fin).unwrap();

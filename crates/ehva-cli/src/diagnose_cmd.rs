@@ -11,10 +11,13 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::Args;
 
+use ehva_data::{Dataset, DeviceKind, TestKind};
 use ehva_diagnosis::{diagnose, DiagnoseError, DiagnoseOptions, Diagnosis};
+use ehva_estimate::runmodel::Model;
+use ehva_report::HtmlReport;
 use ehva_sim::EffectSet;
 
-use crate::{commands, outdir, InputError, ModelArgs};
+use crate::{commands, outdir, study, InputError, ModelArgs};
 
 #[derive(Args, Debug)]
 pub struct DiagnoseArgs {
@@ -29,7 +32,10 @@ pub struct DiagnoseArgs {
     /// JSON here.
     #[arg(long, value_name = "F.json")]
     pub json: Option<PathBuf>,
-    /// Write a report folder: diagnosis.json, summary.md and final.toml.
+    /// Write a report folder: index.html (self-contained: verdict, residual analysis, candidate
+    /// tables, the figures inline), summary.md, the figures as .svg (candidate ranking,
+    /// baseline against extended, residuals with whiteness bands, the dataset's test
+    /// figures), diagnosis.json and final.toml.
     #[arg(long, value_name = "DIR")]
     pub report: Option<PathBuf>,
     /// Write the final model's parameters (fitted and --fix) as a parameter file, for the
@@ -182,7 +188,9 @@ pub fn run(a: &DiagnoseArgs) -> Result<i32> {
     };
     let d = diagnose(&ds, &model, &fixed, &opts, &progress).map_err(diag_error)?;
     print!("{}", d.summary());
-    println!("elapsed {:.2} s", d.elapsed_s);
+    if !a.quiet {
+        eprintln!("elapsed {:.2} s", d.elapsed_s);
+    }
 
     let json_text = serde_json::to_string_pretty(&d)? + "\n";
     if let Some(p) = &a.json {
@@ -192,12 +200,22 @@ pub fn run(a: &DiagnoseArgs) -> Result<i32> {
         write(p, final_toml(&d).as_bytes())?;
     }
     if let Some(dir) = &a.report {
+        let final_text = final_toml(&d);
+        let fixed_from: BTreeMap<String, String> = match &a.fix {
+            Some(f) => fixed
+                .keys()
+                .map(|k| (k.clone(), f.display().to_string()))
+                .collect(),
+            None => BTreeMap::new(),
+        };
+        let html = report_page(&a.dir, &ds, model, fixed, fixed_from, d, a.rtol)?;
         outdir::write_atomically(dir, |stage| {
+            html.write(stage)?;
             std::fs::write(stage.join("diagnosis.json"), &json_text)?;
-            std::fs::write(stage.join("summary.md"), d.markdown())?;
-            std::fs::write(stage.join("final.toml"), final_toml(&d))?;
+            std::fs::write(stage.join("final.toml"), final_text)?;
             Ok(())
         })?;
+        println!("report: {}", dir.join("index.html").display());
     }
     Ok(0)
 }
@@ -205,4 +223,74 @@ pub fn run(a: &DiagnoseArgs) -> Result<i32> {
 fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     outdir::write_file_atomically(path, bytes)
         .with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// The figures of a diagnosis report: the diagnosis's own, then the dataset's test figures.
+fn report_figures(ds: &Dataset) -> Vec<&'static str> {
+    let mut f = vec!["candidate_ranking", "baseline_vs_extended", "residuals"];
+    let has = |t: TestKind| ds.runs.iter().any(|r| r.test == t);
+    if has(TestKind::NoLoadFlow) {
+        f.push(if ds.device.kind == DeviceKind::ServovalveThreeWay {
+            "flow_characteristics"
+        } else {
+            "flow_gain"
+        });
+    }
+    for (t, name) in [
+        (TestKind::BlockedLoadPressure, "pressure_gain"),
+        (TestKind::InternalLeakage, "leakage"),
+        (TestKind::PressureFlow, "pressure_flow"),
+        (TestKind::LiftTrace, "lift_kinematics"),
+        (TestKind::LiftTrace, "chamber_pressure"),
+    ] {
+        if has(t) {
+            f.push(name);
+        }
+    }
+    f
+}
+
+/// The HTML report of a diagnosis: the study page of a one-stage study (a diagnose stage on
+/// `dir`), so that it reads like the diagnoses in `ehva run` reports.
+fn report_page(
+    dir: &Path,
+    ds: &Dataset,
+    model: Model,
+    fixed: BTreeMap<String, f64>,
+    fixed_from: BTreeMap<String, String>,
+    d: Diagnosis,
+    rtol: Option<f64>,
+) -> Result<HtmlReport> {
+    let mut stage = toml::Table::new();
+    stage.insert("id".into(), "diagnosis".into());
+    stage.insert("kind".into(), "diagnose".into());
+    stage.insert(
+        "title".into(),
+        format!("Diagnosis of {}", ds.meta.name).into(),
+    );
+    // the folder as given, resolved against a study file in the working directory
+    stage.insert("dataset".into(), dir.display().to_string().into());
+    stage.insert(
+        "figures".into(),
+        toml::Value::Array(report_figures(ds).into_iter().map(Into::into).collect()),
+    );
+    let mut doc = toml::Table::new();
+    doc.insert("format".into(), "ehva-study/1".into());
+    doc.insert(
+        "title".into(),
+        format!("Diagnosis of {}", ds.meta.name).into(),
+    );
+    doc.insert("stage".into(), toml::Value::Array(vec![stage.into()]));
+    let text = toml::to_string(&doc).context("diagnosis report: study text")?;
+    let study = study::spec::parse(&text, Path::new("diagnose.toml"))
+        .map_err(|e| anyhow::anyhow!("diagnosis report: {e}"))?;
+    study
+        .check_datasets(&[Some(ds)])
+        .map_err(|e| anyhow::anyhow!("diagnosis report: {e}"))?;
+    let outcome = study::exec::diag_outcome(ds, model, fixed, fixed_from, d, rtol)?;
+    let command = std::iter::once("ehva".to_string())
+        .chain(std::env::args().skip(1))
+        .collect::<Vec<_>>()
+        .join(" ");
+    study::page::diagnosis_report(&study.stages[0], &outcome, &command)
 }

@@ -279,7 +279,9 @@ pub fn fit(a: &FitArgs) -> Result<i32> {
     let elapsed = t0.elapsed().as_secs_f64();
 
     print!("{}", output::report_text(&fit, &fixed));
-    println!("elapsed {elapsed:.2} s");
+    if !a.quiet {
+        eprintln!("elapsed {elapsed:.2} s");
+    }
     if !fit.result.converged {
         eprintln!("error: the fit did not converge ({}); nothing written (try --max-iterations, other start values or fewer free parameters)", fit.result.status);
         return Ok(1);
@@ -295,8 +297,7 @@ pub fn fit(a: &FitArgs) -> Result<i32> {
         fit.result.s2
     );
     let toml_text = output::param_toml(&fit, &fixed, &header);
-    let json_text =
-        serde_json::to_string_pretty(&output::fit_json(&fit, &fixed, Some(elapsed)))? + "\n";
+    let json_text = serde_json::to_string_pretty(&output::fit_json(&fit, &fixed, None))? + "\n";
     if let Some(p) = &a.out {
         write(p, toml_text.as_bytes())?;
     }

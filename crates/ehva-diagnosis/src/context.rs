@@ -23,7 +23,7 @@ use std::ops::Range;
 use ehva_data::{Column, Dataset, DeviceKind, Run, Table, TestKind};
 use ehva_estimate::datafit::{data_weights, Weights};
 use ehva_estimate::runmodel::{
-    fitted_channels, predict, run_params, Model, ModelError, Prediction,
+    self, fitted_channels, predict_from, run_params, Model, ModelError, Prediction,
 };
 use ehva_estimate::{
     effective_sample_size, lag1_autocorrelation, least_squares, Block, EvalError, FitError,
@@ -122,35 +122,20 @@ fn decimate(run: &Run, k: usize) -> Run {
 /// Symbol of the per-run initial chamber pressure nuisance parameter (`pA0@run`).
 pub const INITIAL_PRESSURE: &str = "pA0";
 
-/// The initial chamber pressure of a lift run's simulation: the mean of the `pA_Pa` samples
-/// before the input first moves (the valve at rest), written into the first row of the
-/// simulation copy (`runmodel::predict` starts from the first sample, MODEL.md 3.2). One noisy
-/// sample is a poor initial state where the oil is soft at low pressure (`air_entrainment`:
-/// 30 kPa of noise there shifts the pressure rise by ~0.1 ms); the residuals still compare
-/// with the recorded first sample. Runs without a rest period (fewer than 3 samples before
-/// the input moves) keep the first sample.
+/// The initial chamber pressure of a lift run's simulation, written into the first row of the
+/// fitting copy ([`runmodel::initial_chamber_pressure`]: the rest mean), so that the first
+/// row, the nuisance start and the held-out reset all read it there. Returns the number of
+/// samples averaged (0 without `pA_Pa`).
 fn settle_initial_pressure(run: &mut Run) -> usize {
-    let Some((_, u)) = run.input() else { return 0 };
-    let u0 = u[0];
-    let span = u.iter().fold(0.0f64, |a, v| a.max((v - u0).abs()));
-    let rest = u
-        .iter()
-        .position(|v| (v - u0).abs() > 1e-6 * span.max(f64::MIN_POSITIVE))
-        .unwrap_or(u.len());
-    let Some(col) = run.table.columns.iter_mut().find(|c| c.name == "pA_Pa") else {
+    let Some((v, n)) = runmodel::initial_chamber_pressure(run) else {
         return 0;
     };
-    let vals: Vec<f64> = col.values[..rest.min(col.values.len())]
-        .iter()
-        .copied()
-        .filter(|v| v.is_finite())
-        .collect();
-    if vals.len() >= 3 {
-        col.values[0] = vals.iter().sum::<f64>() / vals.len() as f64;
-        vals.len()
-    } else {
-        1
+    if let Some(col) = run.table.columns.iter_mut().find(|c| c.name == "pA_Pa") {
+        if n > 1 {
+            col.values[0] = v;
+        }
     }
+    n
 }
 
 /// LM options of refits and held-out fits: relative cost and step tolerances of 1e-7 (the
@@ -361,16 +346,13 @@ impl<'a> Context<'a> {
                 s.symbol == INITIAL_PRESSURE && s.group.as_deref() == Some(run.id.as_str())
             })
             .map(|(_, v)| *v);
-        match pa0 {
-            Some(v) => {
-                let mut r = run.clone();
-                if let Some(c) = r.table.columns.iter_mut().find(|c| c.name == "pA_Pa") {
-                    c.values[0] = v;
-                }
-                predict(&m, &p, self.ds.device.kind, &r)
-            }
-            None => predict(&m, &p, self.ds.device.kind, run),
-        }
+        // the nuisance, else the settled first row of the fitting copy
+        let pa0 = pa0.or_else(|| {
+            run.table
+                .get("pA_Pa")
+                .and_then(|v| v.iter().copied().find(|x| x.is_finite()))
+        });
+        predict_from(&m, &p, self.ds.device.kind, run, pa0)
     }
 
     /// Weighted residuals of `layout` at `theta`.

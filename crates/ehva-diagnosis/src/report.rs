@@ -215,7 +215,20 @@ pub struct Diagnosis {
     pub fixed: BTreeMap<String, f64>,
     pub settings: Settings,
     pub warnings: Vec<String>,
+    /// Wall time (not serialised: written files carry no timings, so the same command gives
+    /// the same bytes).
+    #[serde(skip)]
     pub elapsed_s: f64,
+}
+
+/// A p-value for reading: below the smallest normal double it underflowed to 0 in the tail
+/// function, so it is shown as a bound rather than as `0.0e0`.
+pub fn format_p(p: f64) -> String {
+    if p < 1e-300 {
+        "<1e-300".to_string()
+    } else {
+        format!("{p:.1e}")
+    }
 }
 
 fn g(v: f64) -> String {
@@ -316,9 +329,7 @@ impl Diagnosis {
                     "  {:<20} {:>10} {:>10} {:>10} {:>10} {:>9}  {}",
                     c.effect,
                     format!("{:.1}/{:.1}", c.screening.linear, c.screening.chord),
-                    c.lrt_p
-                        .map(|p| format!("{p:.1e}"))
-                        .unwrap_or_else(|| "-".into()),
+                    c.lrt_p.map(format_p).unwrap_or_else(|| "-".into()),
                     c.delta_aic
                         .map(|v| format!("{v:.1}"))
                         .unwrap_or_else(|| "-".into()),
@@ -450,12 +461,12 @@ impl Diagnosis {
                     .unwrap_or_default();
                 let _ = writeln!(
                     s,
-                    "| {id}/{ch} | {} {u} | {} {u} | {:.1} | {} ({:.1e}) | {worst} | {xc} |",
+                    "| {id}/{ch} | {} {u} | {} {u} | {:.1} | {} ({}) | {worst} | {xc} |",
                     g(c.rms * k),
                     g(c.bias * k),
                     c.weighted_rms,
                     if c.whiteness.white { "yes" } else { "no" },
-                    c.whiteness.ljung_box_p
+                    format_p(c.whiteness.ljung_box_p)
                 );
             }
         }
@@ -486,9 +497,7 @@ impl Diagnosis {
                     c.screening.statistic,
                     c.lr.map(|v| format!("{v:.1}"))
                         .unwrap_or_else(|| "-".into()),
-                    c.lrt_p
-                        .map(|p| format!("{p:.1e}"))
-                        .unwrap_or_else(|| "-".into()),
+                    c.lrt_p.map(format_p).unwrap_or_else(|| "-".into()),
                     c.delta_aic
                         .map(|v| format!("{v:.1}"))
                         .unwrap_or_else(|| "-".into()),

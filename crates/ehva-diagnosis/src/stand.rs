@@ -11,7 +11,7 @@
 //! pressure 30 kPa, flow 2e-7 m^3/s (0.012 L/min), load pressure 30 kPa.
 
 use ehva_data::{Dataset, Device, DeviceKind, Edge3, Meta, Run, Table, TestKind};
-use ehva_estimate::runmodel::{predict, run_params, Model, ModelError, Prediction};
+use ehva_estimate::runmodel::{predict, predict_from, run_params, Model, ModelError, Prediction};
 use ehva_sim::rng::Rng;
 use ehva_sim::{EffectSet, Params};
 
@@ -236,13 +236,10 @@ pub fn lift_dataset(
             unreachable!("a lift run predicts a lift")
         };
         let pa_rest = *pre.pa_pa.last().expect("pre-roll rows");
-        let mut pa_col = vec![0.0; t.len()];
-        pa_col[0] = pa_rest;
-        run.table = Table::new()
-            .with("t_s", t)
-            .with("u_V", u)
-            .with("pA_Pa", pa_col);
-        let Prediction::Lift(o) = predict(&model, &p, DeviceKind::ValveDrive, &run)? else {
+        run.table = Table::new().with("t_s", t).with("u_V", u);
+        let Prediction::Lift(o) =
+            predict_from(&model, &p, DeviceKind::ValveDrive, &run, Some(pa_rest))?
+        else {
             unreachable!("a lift run predicts a lift")
         };
         let y: Vec<f64> = o
@@ -255,7 +252,6 @@ pub fn lift_dataset(
             .iter()
             .map(|v| v + sensors.pressure_sigma_pa * rng.normal())
             .collect();
-        run.table.columns.retain(|c| c.name != "pA_Pa");
         run.table = run.table.with("y_m", y);
         if sensors.record_pressure {
             run.table = run.table.with("pA_Pa", pa);

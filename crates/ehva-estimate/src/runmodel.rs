@@ -178,6 +178,41 @@ fn valve_kind(kind: DeviceKind) -> Option<ValveKind> {
     }
 }
 
+/// Runs with fewer samples at rest than this start from their first `pA_Pa` sample.
+const MIN_REST_SAMPLES: usize = 3;
+
+/// The initial chamber pressure of a lift trace (MODEL.md 3.2, read as in docs/READINGS.md):
+/// the mean of the finite `pA_Pa` samples before the input first moves (the valve at rest),
+/// with how many were averaged; the first finite sample when fewer than 3 are at rest; `None`
+/// without a `pA_Pa` column. One sample carries the sensor's full noise (+76 kPa on a
+/// bench-lift run, held by the sealed chamber until the valve opens); the rest mean has a
+/// fraction of it.
+pub fn initial_chamber_pressure(run: &Run) -> Option<(f64, usize)> {
+    let pa = run.table.get("pA_Pa")?;
+    let rest = match run.input() {
+        Some((_, u)) if !u.is_empty() => {
+            let u0 = u[0];
+            let span = u.iter().fold(0.0f64, |a, v| a.max((v - u0).abs()));
+            u.iter()
+                .position(|v| (v - u0).abs() > 1e-6 * span.max(f64::MIN_POSITIVE))
+                .unwrap_or(u.len())
+        }
+        _ => 0,
+    };
+    let at_rest: Vec<f64> = pa[..rest.min(pa.len())]
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .collect();
+    if at_rest.len() >= MIN_REST_SAMPLES {
+        return Some((
+            at_rest.iter().sum::<f64>() / at_rest.len() as f64,
+            at_rest.len(),
+        ));
+    }
+    pa.iter().copied().find(|x| x.is_finite()).map(|v| (v, 1))
+}
+
 /// Simulates one run of a dataset of device kind `kind`. `p` are the run's parameters
 /// ([`run_params`]).
 pub fn predict(
@@ -185,6 +220,18 @@ pub fn predict(
     p: &Params,
     kind: DeviceKind,
     run: &Run,
+) -> Result<Prediction, ModelError> {
+    predict_from(model, p, kind, run, None)
+}
+
+/// [`predict`] with the initial chamber pressure of a lift trace given (`None`: from the
+/// run, [`initial_chamber_pressure`]); a fit may estimate it per run.
+pub fn predict_from(
+    model: &Model,
+    p: &Params,
+    kind: DeviceKind,
+    run: &Run,
+    pa0_pa: Option<f64>,
 ) -> Result<Prediction, ModelError> {
     let bad = |message: String| ModelError::Run {
         run: run.id.clone(),
@@ -211,11 +258,9 @@ pub fn predict(
             InputKind::Voltage => Input::Voltage(u),
             InputKind::Current => Input::Current(u),
         };
-        // MODEL.md 3.2 initial state: p_A from the run's first pA_Pa sample where it has one.
-        let pa0 = run
-            .table
-            .get("pA_Pa")
-            .and_then(|v| v.iter().copied().find(|x| x.is_finite()))
+        // MODEL.md 3.2 initial state: p_A from the run's samples at rest where it has them.
+        let pa0 = pa0_pa
+            .or_else(|| initial_chamber_pressure(run).map(|(v, _)| v))
             .unwrap_or(0.0);
         let pcyl: Option<Vec<f64>> = run.table.get("pcyl_Pa").map(|v| {
             v.iter()
@@ -309,4 +354,46 @@ pub fn predict_dataset_with(
 /// [`predict_dataset_with`] without progress.
 pub fn predict_dataset(model: &Model, ds: &Dataset) -> Result<Vec<Prediction>, ModelError> {
     predict_dataset_with(model, ds, &|| {})
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ehva_data::Table;
+
+    fn lift(u: Vec<f64>, pa: Vec<f64>) -> Run {
+        let n = u.len();
+        Run {
+            id: "r".into(),
+            test: TestKind::LiftTrace,
+            file: None,
+            edge: None,
+            conditions: BTreeMap::new(),
+            extra: BTreeMap::new(),
+            command: None,
+            table: Table::new()
+                .with("t_s", (0..n).map(|k| k as f64 * 5e-5).collect())
+                .with("u_V", u)
+                .with("pA_Pa", pa),
+        }
+    }
+
+    #[test]
+    fn initial_pressure_is_the_rest_mean_not_a_noisy_first_sample() {
+        // four samples at rest (the first a large noise draw, one missing), then the input moves
+        let run = lift(
+            vec![0.0, 0.0, 0.0, 0.0, 10.0, 10.0],
+            vec![1.8e5, 1.0e5, f64::NAN, 1.1e5, 5e6, 9e6],
+        );
+        let (v, n) = initial_chamber_pressure(&run).unwrap();
+        assert_eq!(n, 3);
+        assert!((v - 1.3e5).abs() < 1e-6, "{v}");
+        // the input moves at once: the first finite sample
+        let run = lift(vec![0.0, 10.0, 10.0], vec![f64::NAN, 2e5, 3e5]);
+        assert_eq!(initial_chamber_pressure(&run), Some((2e5, 1)));
+        // no chamber pressure recorded
+        let mut run = lift(vec![0.0; 4], vec![1.0; 4]);
+        run.table.columns.retain(|c| c.name != "pA_Pa");
+        assert_eq!(initial_chamber_pressure(&run), None);
+    }
 }

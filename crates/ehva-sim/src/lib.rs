@@ -1,6 +1,6 @@
 //! # ehva-sim: the physics of electrohydraulic valve drives
 //!
-//! Implements `MODEL.md` (in `../shared`, mirrored in `docs/MODEL.md`): the coil and servovalve
+//! Implements `MODEL.md` (`../shared/MODEL.md`): the coil and servovalve
 //! (section 1), metering edges with laps (2), the static test stands (2.1), the hybrid
 //! single-acting valve drive (3) and every effect of the catalogue (4) as a switchable extension.
 //! Parameters are addressed by their section 5 symbols. This crate does no I/O: callers pass

@@ -420,6 +420,19 @@ fn run_diagnose(
             ))
         }
     })?;
+    diag_outcome(ds, model, fixed, fixed_from, diagnosis, st.rtol)
+}
+
+/// A diagnosis with what the report draws: the final model (its effects and estimates on the
+/// base model, with the integrator settings of the fit) simulated on every run.
+pub fn diag_outcome(
+    ds: &Dataset,
+    model: Model,
+    fixed: BTreeMap<String, f64>,
+    fixed_from: BTreeMap<String, String>,
+    diagnosis: Diagnosis,
+    rtol: Option<f64>,
+) -> Result<DiagOutcome> {
     // The final model for the figures: its effects and estimates on the base model, with the
     // integrator settings of the fit.
     let mut effects = EffectSet::NONE;
@@ -434,7 +447,7 @@ fn run_diagnose(
         }
     }
     let (_, mut fm) = DataFitOptions::for_dataset(ds, &model);
-    if let Some(r) = st.rtol {
+    if let Some(r) = rtol {
         fm.sim.rtol = r;
     }
     fm.effects = effects;

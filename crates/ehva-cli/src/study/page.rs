@@ -768,9 +768,9 @@ fn diagnose_section(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<(
                 Cell::text(format!("{} {u}", sig(c.bias * k))).numeric(),
                 Cell::text(format!("{:.1}", c.weighted_rms)).numeric(),
                 Cell::text(format!(
-                    "{} ({:.1e})",
+                    "{} ({})",
                     if c.whiteness.white { "yes" } else { "no" },
-                    c.whiteness.ljung_box_p
+                    ehva_diagnosis::report::format_p(c.whiteness.ljung_box_p)
                 )),
                 Cell::text(worst),
             ]);
@@ -810,7 +810,7 @@ fn diagnose_section(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<(
                 Cell::code(&c.effect).warn(c.selected),
                 Cell::text(if c.refitted { "yes" } else { "no" }),
                 num(c.lr, &|x| format!("{x:.1}")),
-                num(c.lrt_p, &|x| format!("{x:.1e}")),
+                num(c.lrt_p, &ehva_diagnosis::report::format_p),
                 num(c.delta_aic, &|x| format!("{x:.1}")),
                 num(c.delta_bic, &|x| format!("{x:.1}")),
                 num(c.heldout_gain, &|x| format!("{:+.1} %", 100.0 * x)),
@@ -1071,6 +1071,17 @@ pub fn report(
     Ok(r)
 }
 
+/// The page of a single diagnosis (`ehva diagnose --report`): the diagnose section of a
+/// study page under its own title, and the command that reproduces it.
+pub fn diagnosis_report(st: &Stage, o: &DiagOutcome, command: &str) -> Result<HtmlReport> {
+    let mut r = HtmlReport::new(format!("Diagnosis of {}", o.ds.meta.name));
+    r.subtitle(format!("ehva diagnose; reproduce with: {command}"));
+    diagnose_section(&mut r, st, o)?;
+    r.section("Reproduce");
+    r.preformatted(command.to_string());
+    Ok(r)
+}
+
 /// `results.json`: every stage's result, the gate and the suggested thresholds (sorted keys,
 /// no timings).
 pub fn results_json(
@@ -1121,11 +1132,7 @@ pub fn results_json(
                 })
             }
             Outcome::Diagnose(d) => {
-                let mut v = serde_json::to_value(&d.diagnosis)?;
-                if let Some(m) = v.as_object_mut() {
-                    m.remove("elapsed_s");
-                }
-                json!({"diagnosis": v, "fixed_from": d.fixed_from})
+                json!({"diagnosis": d.diagnosis, "fixed_from": d.fixed_from})
             }
         };
         stages.push(json!({

@@ -72,7 +72,10 @@ pub struct FitJson<'a> {
     pub warnings: &'a [String],
     pub multistart: Option<&'a MultiStartSummary>,
     pub details: &'a [ParamReport],
-    /// Wall time of the fit in seconds (filled by the caller; `None` when not measured).
+    /// Wall time of the fit in seconds (filled by the caller; `None`, and left out of the
+    /// document, when not measured: files written by `ehva` carry no timings, so the same
+    /// command gives the same bytes).
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub elapsed_s: Option<f64>,
 }
 
