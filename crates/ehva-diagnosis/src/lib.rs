@@ -602,81 +602,13 @@ fn run(
             }
         }
 
-        // Held-out validation, lazily: in dAIC order until one validates (the winner), then
-        // only the candidates whose residual change is collinear with the winner's (the only
-        // ones that can be ambiguous with it).
         refits.sort_by(|a, b| a.delta_aic.total_cmp(&b.delta_aic));
-        let validate = |rf: &mut Refit, current_ho: &mut Option<HeldOut>| {
-            if nr < 2 {
-                return;
-            }
-            if current_ho.is_none() {
-                *current_ho = ctx.held_out(current_effects, &current.set);
-            }
-            progress(&format!("step {step}: held-out check of {}", rf.effect));
-            rf.heldout = ctx.held_out(current_effects.with(rf.effect), &rf.fitted.set);
-            rf.gain = match (&rf.heldout, &*current_ho) {
-                (Some(h), Some(c)) if c.ssr > 0.0 => Some(1.0 - (h.ssr / c.ssr).sqrt()),
-                _ => None,
-            };
-            rf.heldout_lr = match (&rf.heldout, &*current_ho) {
-                (Some(h), Some(c)) if h.ssr > 0.0 => Some(h.n_eff * (c.ssr / h.ssr).ln()),
-                _ => None,
-            };
-        };
-        // validated: the held-out deviance improves by more than the AIC penalty 2k, and the
-        // held-out weighted RMS by at least `min_gain`
-        let valid = |rf: &Refit| {
-            nr < 2
-                || (rf.heldout_lr.is_some_and(|l| l > 2.0 * rf.k as f64)
-                    && rf.gain.is_some_and(|g| g >= opts.min_gain))
-        };
-        let mut best_i = None;
-        for (i, rf) in refits.iter_mut().enumerate() {
-            validate(rf, &mut current_ho);
-            if valid(rf) {
-                best_i = Some(i);
-                break;
-            }
-        }
-        let delta_r = |rf: &Refit| -> Vec<f64> {
-            rf.fitted
-                .r
-                .iter()
-                .zip(&current.r)
-                .map(|(a, b)| a - b)
-                .collect()
-        };
-        let mut ties: Vec<(usize, f64)> = Vec::new();
-        let mut corr_with_best: BTreeMap<usize, f64> = BTreeMap::new();
-        if let Some(bi) = best_i {
-            let best_dr = delta_r(&refits[bi]);
-            let ho_rms = |rf: &Refit| {
-                rf.heldout
-                    .as_ref()
-                    .map(|h| (h.ssr / h.n.max(1) as f64).sqrt())
-            };
-            for oi in bi + 1..refits.len() {
-                let corr = cosine(&best_dr, &delta_r(&refits[oi]));
-                corr_with_best.insert(oi, corr);
-                if corr <= opts.ambiguity_correlation {
-                    continue;
-                }
-                validate(&mut refits[oi], &mut current_ho);
-                if !valid(&refits[oi]) {
-                    continue;
-                }
-                let close_aic =
-                    refits[oi].delta_aic - refits[bi].delta_aic < opts.ambiguity_delta_aic;
-                let close_ho = match (ho_rms(&refits[bi]), ho_rms(&refits[oi])) {
-                    (Some(a), Some(b)) => (b - a).abs() <= opts.heldout_tolerance * a,
-                    _ => false,
-                };
-                if close_aic || close_ho {
-                    ties.push((oi, corr));
-                }
-            }
-        }
+        let Pick {
+            best: best_i,
+            ties,
+            corr_with_best,
+        } = sel.pick(&sm, &mut refits, &mut current_ho);
+        let valid = |rf: &Refit| sel.valid(rf);
         for (i, rf) in refits.iter().enumerate() {
             let row = rows
                 .iter_mut()
@@ -1053,7 +985,99 @@ impl Selector<'_, '_> {
         }
         (row, out_refit)
     }
+    /// Leave-one-run-out check of a refit against the current model (computed once per step).
+    fn validate(&self, m: &StepModel, rf: &mut Refit, current_ho: &mut Option<HeldOut>) {
+        if self.ctx.ds.runs.len() < 2 {
+            return;
+        }
+        if current_ho.is_none() {
+            *current_ho = self.ctx.held_out(m.effects, &m.current.set);
+        }
+        (self.progress)(&format!("step {}: held-out check of {}", m.step, rf.effect));
+        rf.heldout = self.ctx.held_out(m.effects.with(rf.effect), &rf.fitted.set);
+        rf.gain = match (&rf.heldout, &*current_ho) {
+            (Some(h), Some(c)) if c.ssr > 0.0 => Some(1.0 - (h.ssr / c.ssr).sqrt()),
+            _ => None,
+        };
+        rf.heldout_lr = match (&rf.heldout, &*current_ho) {
+            (Some(h), Some(c)) if h.ssr > 0.0 => Some(h.n_eff * (c.ssr / h.ssr).ln()),
+            _ => None,
+        };
+    }
+
+    /// Validated: the held-out deviance improves by more than the AIC penalty 2k, and the
+    /// held-out weighted RMS by at least `min_gain` (always, with a single run).
+    fn valid(&self, rf: &Refit) -> bool {
+        self.ctx.ds.runs.len() < 2
+            || (rf.heldout_lr.is_some_and(|l| l > 2.0 * rf.k as f64)
+                && rf.gain.is_some_and(|g| g >= self.opts.min_gain))
+    }
+
+    /// The winner among significant refits sorted by dAIC, validated lazily: in dAIC order
+    /// until one validates, then only those whose residual change is collinear with the
+    /// winner's (the only ones that can be ambiguous with it); ties are those as good by dAIC
+    /// or held-out RMS.
+    fn pick(&self, m: &StepModel, refits: &mut [Refit], current_ho: &mut Option<HeldOut>) -> Pick {
+        let mut pick = Pick {
+            best: None,
+            ties: Vec::new(),
+            corr_with_best: BTreeMap::new(),
+        };
+        for (i, rf) in refits.iter_mut().enumerate() {
+            self.validate(m, rf, current_ho);
+            if self.valid(rf) {
+                pick.best = Some(i);
+                break;
+            }
+        }
+        let Some(bi) = pick.best else { return pick };
+        let delta_r = |rf: &Refit| -> Vec<f64> {
+            rf.fitted
+                .r
+                .iter()
+                .zip(&m.current.r)
+                .map(|(a, b)| a - b)
+                .collect()
+        };
+        let ho_rms = |rf: &Refit| {
+            rf.heldout
+                .as_ref()
+                .map(|h| (h.ssr / h.n.max(1) as f64).sqrt())
+        };
+        let best_dr = delta_r(&refits[bi]);
+        for oi in bi + 1..refits.len() {
+            let corr = cosine(&best_dr, &delta_r(&refits[oi]));
+            pick.corr_with_best.insert(oi, corr);
+            if corr <= self.opts.ambiguity_correlation {
+                continue;
+            }
+            self.validate(m, &mut refits[oi], current_ho);
+            if !self.valid(&refits[oi]) {
+                continue;
+            }
+            let close_aic =
+                refits[oi].delta_aic - refits[bi].delta_aic < self.opts.ambiguity_delta_aic;
+            let close_ho = match (ho_rms(&refits[bi]), ho_rms(&refits[oi])) {
+                (Some(a), Some(b)) => (b - a).abs() <= self.opts.heldout_tolerance * a,
+                _ => false,
+            };
+            if close_aic || close_ho {
+                pick.ties.push((oi, corr));
+            }
+        }
+        pick
+    }
 }
+
+/// The outcome of [`Selector::pick`]: indices into the sorted refits.
+struct Pick {
+    best: Option<usize>,
+    /// Refits as good as the winner, with their signature correlation.
+    ties: Vec<(usize, f64)>,
+    /// Signature correlation with the winner of every refit after it.
+    corr_with_best: BTreeMap<usize, f64>,
+}
+
 /// Appends a finished step; its candidate rows become the latest row of each effect.
 fn record_step(steps: &mut Vec<Step>, last_rows: &mut BTreeMap<String, Candidate>, step: Step) {
     for r in &step.candidates {

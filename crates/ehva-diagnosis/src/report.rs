@@ -261,6 +261,26 @@ fn unit(ch: &str) -> (&'static str, f64) {
 }
 
 impl Diagnosis {
+    /// Per run and channel: `run/channel`, train RMS baseline and final, held-out RMS
+    /// baseline and final (in the display unit), and the unit.
+    fn gain_rows(&self) -> Vec<[String; 6]> {
+        let mut rows = Vec::new();
+        for (id, chans) in &self.gain.runs {
+            for (ch, c) in chans {
+                let (u, k) = unit(ch);
+                rows.push([
+                    format!("{id}/{ch}"),
+                    g(c.train_rms_baseline * k),
+                    g(c.train_rms_final * k),
+                    opt(c.heldout_rms_baseline.map(|v| v * k)),
+                    opt(c.heldout_rms_final.map(|v| v * k)),
+                    u.to_string(),
+                ]);
+            }
+        }
+        rows
+    }
+
     /// The readable summary printed on stdout.
     pub fn summary(&self) -> String {
         let mut s = String::new();
@@ -381,18 +401,11 @@ impl Diagnosis {
         }
         let _ = writeln!(s);
         let _ = writeln!(s, "gain (RMS, every row; held-out = leave one run out):");
-        for (id, chans) in &self.gain.runs {
-            for (ch, c) in chans {
-                let (u, k) = unit(ch);
-                let _ = writeln!(
-                    s,
-                    "  {id}/{ch}: train {} -> {} {u}, held-out {} -> {} {u}",
-                    g(c.train_rms_baseline * k),
-                    g(c.train_rms_final * k),
-                    opt(c.heldout_rms_baseline.map(|v| v * k)),
-                    opt(c.heldout_rms_final.map(|v| v * k)),
-                );
-            }
+        for [rc, tb, tf, hb, hf, u] in self.gain_rows() {
+            let _ = writeln!(
+                s,
+                "  {rc}: train {tb} -> {tf} {u}, held-out {hb} -> {hf} {u}"
+            );
         }
         let _ = writeln!(
             s,
@@ -570,18 +583,8 @@ impl Diagnosis {
         let _ = writeln!(s, "\n## Gain\n");
         let _ = writeln!(s, "| run/channel | train RMS baseline | train RMS final | held-out RMS baseline | held-out RMS final |");
         let _ = writeln!(s, "|---|---:|---:|---:|---:|");
-        for (id, chans) in &self.gain.runs {
-            for (ch, c) in chans {
-                let (u, k) = unit(ch);
-                let _ = writeln!(
-                    s,
-                    "| {id}/{ch} | {} {u} | {} {u} | {} {u} | {} {u} |",
-                    g(c.train_rms_baseline * k),
-                    g(c.train_rms_final * k),
-                    opt(c.heldout_rms_baseline.map(|v| v * k)),
-                    opt(c.heldout_rms_final.map(|v| v * k)),
-                );
-            }
+        for [rc, tb, tf, hb, hf, u] in self.gain_rows() {
+            let _ = writeln!(s, "| {rc} | {tb} {u} | {tf} {u} | {hb} {u} | {hf} {u} |");
         }
         let _ = writeln!(
             s,
