@@ -676,6 +676,31 @@ fn diagnose_json_report_and_fix() {
     // bad input: an unknown effect, an inputs-only dataset
     let o = ehva(["diagnose", dir.to_str().unwrap(), "--effects", "stiction"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    // a dynamic effect cannot act on a flow stand; a report over a foreign file is refused
+    // before any work, and the file is left alone
+    let o = ehva([
+        "diagnose",
+        dir.to_str().unwrap(),
+        "--effects",
+        "supply_dynamics",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("supply_dynamics cannot act"),
+        "{}",
+        stderr(&o)
+    );
+    let foreign = root.join("notes.txt");
+    std::fs::write(&foreign, "mine").unwrap();
+    let o = ehva([
+        "diagnose",
+        dir.to_str().unwrap(),
+        "--report",
+        foreign.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("screening"), "refused before the work");
+    assert_eq!(std::fs::read_to_string(&foreign).unwrap(), "mine");
     let o = ehva(["diagnose", "datasets/seed000-fig7"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     let _ = std::fs::remove_dir_all(&root);

@@ -156,9 +156,37 @@ pub fn run(a: &DiagnoseArgs) -> Result<i32> {
         return Err(bad("--threads must be at least 1".into()));
     }
     let candidates = match &a.effects {
-        Some(list) => Some(EffectSet::parse_list(list).map_err(|e| bad(e.to_string()))?),
+        Some(list) => {
+            let set = EffectSet::parse_list(list).map_err(|e| bad(e.to_string()))?;
+            let is_drive = ds.device.kind == ehva_data::DeviceKind::ValveDrive;
+            let (ok, wrong): (Vec<_>, Vec<_>) = set.iter().partition(|e| {
+                if is_drive {
+                    e.domain().dynamic()
+                } else {
+                    e.domain().static_()
+                }
+            });
+            if !wrong.is_empty() {
+                let names: Vec<&str> = wrong.iter().map(|e| e.name()).collect();
+                let msg = format!(
+                    "--effects: {} cannot act on a {} dataset ({} effects; see `ehva effects`)",
+                    names.join(", "),
+                    ds.device.kind,
+                    if is_drive { "static" } else { "dynamic" }
+                );
+                if ok.is_empty() {
+                    return Err(bad(msg));
+                }
+                notes.push(format!("{msg}; not screened"));
+            }
+            Some(set)
+        }
         None => None,
     };
+    // outputs that cannot be written are refused before the work, not after
+    if let Some(dir) = &a.report {
+        outdir::check_target(dir)?;
+    }
     let is_lift = ds
         .runs
         .iter()

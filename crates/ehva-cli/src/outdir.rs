@@ -32,11 +32,9 @@ fn parent_and_name(path: &Path) -> Result<(PathBuf, String)> {
     Ok((parent, name))
 }
 
-/// Runs `fill(staging)` and moves the staging folder to `target` on success.
-pub fn write_atomically<F>(target: &Path, fill: F) -> Result<()>
-where
-    F: FnOnce(&Path) -> Result<()>,
-{
+/// Refuses a target folder that exists and is not an earlier ehva output (bad input): call
+/// it before long work, so that a run is not spent on output it cannot write.
+pub fn check_target(target: &Path) -> Result<()> {
     if target.exists() {
         let is_ours = target.is_dir()
             && (std::fs::read_dir(target)
@@ -50,6 +48,15 @@ where
             )));
         }
     }
+    Ok(())
+}
+
+/// Runs `fill(staging)` and moves the staging folder to `target` on success.
+pub fn write_atomically<F>(target: &Path, fill: F) -> Result<()>
+where
+    F: FnOnce(&Path) -> Result<()>,
+{
+    check_target(target)?;
     let (parent, name) = parent_and_name(target)?;
     let staging = parent.join(format!(".{name}.staging-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&staging);

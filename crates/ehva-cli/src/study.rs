@@ -135,6 +135,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
         .out
         .clone()
         .unwrap_or_else(|| Path::new("reports").join(&study.name));
+    crate::outdir::check_target(&out)?;
     let t0 = Instant::now();
     let outcomes = with_threads(a.threads, || {
         run_stages(&study, &datasets, &all, Mode::Run, a.quiet)
