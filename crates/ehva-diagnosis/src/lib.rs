@@ -608,39 +608,7 @@ fn run(
             ties,
             corr_with_best,
         } = sel.pick(&sm, &mut refits, &mut current_ho);
-        let valid = |rf: &Refit| sel.valid(rf);
-        for (i, rf) in refits.iter().enumerate() {
-            let row = rows
-                .iter_mut()
-                .find(|r| r.effect == rf.effect.name())
-                .expect("row");
-            row.heldout_gain = rf.gain;
-            if Some(i) == best_i {
-                continue;
-            }
-            if let Some(c) = corr_with_best.get(&i) {
-                if rf.heldout.is_none() && nr >= 2 {
-                    row.note = format!(
-                        "significant, but explains less than the winner and differently (signature correlation {c:.2}); not validated"
-                    );
-                    continue;
-                }
-            }
-            if nr >= 2 && !valid(rf) {
-                row.note = match rf.heldout_lr {
-                    Some(l) if l > 2.0 * rf.k as f64 => format!(
-                        "significant, but the held-out gain {:.2} % is below the minimum {:.0} %",
-                        100.0 * rf.gain.unwrap_or(0.0),
-                        100.0 * opts.min_gain
-                    ),
-                    Some(l) if l > 0.0 => format!(
-                        "significant in training, but the held-out gain is within the noise (held-out LR {l:.1} <= 2k)"
-                    ),
-                    Some(_) => "significant in training, but predicts held-out runs worse".into(),
-                    None => "significant in training; held-out fit failed".into(),
-                };
-            }
-        }
+        sel.annotate(&mut rows, &refits, best_i, &corr_with_best);
         let decision;
         let Some(bi) = best_i else {
             decision = if selected.is_empty() {
@@ -652,39 +620,23 @@ fn run(
             break;
         };
         if !ties.is_empty() {
-            let best_e = refits[bi].effect;
-            let mut effects = vec![best_e.name().to_string()];
-            let mut daic = vec![refits[bi].delta_aic];
-            let mut gains = vec![refits[bi].gain];
-            let mut corr = vec![1.0];
-            let mut sep = Vec::new();
-            for (oi, c) in &ties {
-                let o = &refits[*oi];
-                effects.push(o.effect.name().to_string());
-                daic.push(o.delta_aic);
-                gains.push(o.gain);
-                corr.push(*c);
-                sep.push(separate::separating_experiment(best_e, o.effect));
-            }
+            let amb = ambiguity(&refits, bi, &ties, step);
             for r in rows.iter_mut() {
-                if effects.contains(&r.effect) {
+                if amb.effects.contains(&r.effect) {
                     r.note = "ambiguous".into();
                 }
             }
             decision = format!(
                 "ambiguous: {} explain the misfit equally well (signature correlation {}); selection ends. Separate them by: {}",
-                effects.join(" / "),
-                corr[1..].iter().map(|c| format!("{c:.2}")).collect::<Vec<_>>().join(", "),
-                sep.join("; ")
+                amb.effects.join(" / "),
+                amb.signature_correlation[1..]
+                    .iter()
+                    .map(|c| format!("{c:.2}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                amb.separating_experiment.join("; ")
             );
-            ambiguities.push(Ambiguity {
-                effects,
-                step,
-                delta_aic: daic,
-                heldout_gain: gains,
-                signature_correlation: corr,
-                separating_experiment: sep,
-            });
+            ambiguities.push(amb);
             record_step(&mut steps, &mut last_rows, make_step(rows, decision));
             break;
         }
@@ -1067,6 +1019,49 @@ impl Selector<'_, '_> {
         }
         pick
     }
+
+    /// The notes of refitted candidates that were not selected: why not.
+    fn annotate(
+        &self,
+        rows: &mut [Candidate],
+        refits: &[Refit],
+        best_i: Option<usize>,
+        corr_with_best: &BTreeMap<usize, f64>,
+    ) {
+        let nr = self.ctx.ds.runs.len();
+        for (i, rf) in refits.iter().enumerate() {
+            let row = rows
+                .iter_mut()
+                .find(|r| r.effect == rf.effect.name())
+                .expect("row");
+            row.heldout_gain = rf.gain;
+            if Some(i) == best_i {
+                continue;
+            }
+            if let Some(c) = corr_with_best.get(&i) {
+                if rf.heldout.is_none() && nr >= 2 {
+                    row.note = format!(
+                        "significant, but explains less than the winner and differently (signature correlation {c:.2}); not validated"
+                    );
+                    continue;
+                }
+            }
+            if nr >= 2 && !self.valid(rf) {
+                row.note = match rf.heldout_lr {
+                    Some(l) if l > 2.0 * rf.k as f64 => format!(
+                        "significant, but the held-out gain {:.2} % is below the minimum {:.0} %",
+                        100.0 * rf.gain.unwrap_or(0.0),
+                        100.0 * self.opts.min_gain
+                    ),
+                    Some(l) if l > 0.0 => format!(
+                        "significant in training, but the held-out gain is within the noise (held-out LR {l:.1} <= 2k)"
+                    ),
+                    Some(_) => "significant in training, but predicts held-out runs worse".into(),
+                    None => "significant in training; held-out fit failed".into(),
+                };
+            }
+        }
+    }
 }
 
 /// The outcome of [`Selector::pick`]: indices into the sorted refits.
@@ -1076,6 +1071,30 @@ struct Pick {
     ties: Vec<(usize, f64)>,
     /// Signature correlation with the winner of every refit after it.
     corr_with_best: BTreeMap<usize, f64>,
+}
+
+/// The winner `bi` and its ties as one ambiguity, each with the experiment that separates it
+/// from the winner.
+fn ambiguity(refits: &[Refit], bi: usize, ties: &[(usize, f64)], step: usize) -> Ambiguity {
+    let best_e = refits[bi].effect;
+    let mut a = Ambiguity {
+        effects: vec![best_e.name().to_string()],
+        step,
+        delta_aic: vec![refits[bi].delta_aic],
+        heldout_gain: vec![refits[bi].gain],
+        signature_correlation: vec![1.0],
+        separating_experiment: Vec::new(),
+    };
+    for &(oi, c) in ties {
+        let o = &refits[oi];
+        a.effects.push(o.effect.name().to_string());
+        a.delta_aic.push(o.delta_aic);
+        a.heldout_gain.push(o.gain);
+        a.signature_correlation.push(c);
+        a.separating_experiment
+            .push(separate::separating_experiment(best_e, o.effect));
+    }
+    a
 }
 
 /// Appends a finished step; its candidate rows become the latest row of each effect.
