@@ -283,9 +283,8 @@ fn same_result_with_any_thread_count() {
             &s(&j),
         ]);
         assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
-        let mut v = json(&j);
-        v.as_object_mut().unwrap().remove("elapsed_s");
-        docs.push(v);
+        // no timings in the document: the whole documents must agree
+        docs.push(json(&j));
     }
     assert_eq!(docs[0], docs[1]);
 }

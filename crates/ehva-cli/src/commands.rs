@@ -72,18 +72,12 @@ pub fn apply_fix_file(
 /// then the dataset's `[device]` (known values), then the parameter file.
 pub fn build_model(args: &ModelArgs, ds: &Dataset) -> Result<(Model, Vec<String>)> {
     let effects = EffectSet::parse_list(&args.effects)?;
-    let is_drive = ds.device.kind == ehva_data::DeviceKind::ValveDrive;
     for e in effects.iter() {
-        let ok = if is_drive {
-            e.domain().dynamic()
-        } else {
-            e.domain().static_()
-        };
-        if !ok {
+        if !runmodel::effect_applies(e, ds.device.kind) {
             return Err(InputError(format!(
                 "effect `{e}` does not apply to a {} dataset (it is a {} effect; see `ehva effects`)",
                 ds.device.kind,
-                if e.domain() == Domain::Static { "static" } else { "dynamic" }
+                runmodel::foreign_domain(ds.device.kind)
             ))
             .into());
         }

@@ -13,7 +13,7 @@ use clap::Args;
 
 use ehva_data::{Dataset, DeviceKind, TestKind};
 use ehva_diagnosis::{diagnose, DiagnoseError, DiagnoseOptions, Diagnosis};
-use ehva_estimate::runmodel::Model;
+use ehva_estimate::runmodel::{self, Model};
 use ehva_report::HtmlReport;
 use ehva_sim::EffectSet;
 
@@ -158,21 +158,16 @@ pub fn run(a: &DiagnoseArgs) -> Result<i32> {
     let candidates = match &a.effects {
         Some(list) => {
             let set = EffectSet::parse_list(list).map_err(|e| bad(e.to_string()))?;
-            let is_drive = ds.device.kind == ehva_data::DeviceKind::ValveDrive;
-            let (ok, wrong): (Vec<_>, Vec<_>) = set.iter().partition(|e| {
-                if is_drive {
-                    e.domain().dynamic()
-                } else {
-                    e.domain().static_()
-                }
-            });
+            let (ok, wrong): (Vec<_>, Vec<_>) = set
+                .iter()
+                .partition(|&e| runmodel::effect_applies(e, ds.device.kind));
             if !wrong.is_empty() {
                 let names: Vec<&str> = wrong.iter().map(|e| e.name()).collect();
                 let msg = format!(
                     "--effects: {} cannot act on a {} dataset ({} effects; see `ehva effects`)",
                     names.join(", "),
                     ds.device.kind,
-                    if is_drive { "static" } else { "dynamic" }
+                    runmodel::foreign_domain(ds.device.kind)
                 );
                 if ok.is_empty() {
                     return Err(bad(msg));

@@ -157,11 +157,7 @@ pub fn fit(a: &FitArgs) -> Result<i32> {
                     bad(format!(
                         "--runs: no run `{id}` in {} (runs: {})",
                         ds.meta.name,
-                        ds.runs
-                            .iter()
-                            .map(|r| r.id.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", ")
+                        ds.run_ids()
                     ))
                 })?;
                 out.push(i);
@@ -297,7 +293,7 @@ pub fn fit(a: &FitArgs) -> Result<i32> {
         fit.result.s2
     );
     let toml_text = output::param_toml(&fit, &fixed, &header);
-    let json_text = serde_json::to_string_pretty(&output::fit_json(&fit, &fixed, None))? + "\n";
+    let json_text = serde_json::to_string_pretty(&output::fit_json(&fit, &fixed))? + "\n";
     if let Some(p) = &a.out {
         write(p, toml_text.as_bytes())?;
     }

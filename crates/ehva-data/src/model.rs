@@ -42,6 +42,15 @@ impl Dataset {
         self.runs.iter().find(|r| r.id == id)
     }
 
+    /// The run ids, comma-separated (for messages naming the runs there are).
+    pub fn run_ids(&self) -> String {
+        self.runs
+            .iter()
+            .map(|r| r.id.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
     /// The distinct tests of the runs, in [`TestKind::ALL`] order.
     pub fn tests(&self) -> Vec<TestKind> {
         TestKind::ALL

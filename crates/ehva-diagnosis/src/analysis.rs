@@ -91,6 +91,24 @@ pub struct ChannelAnalysis {
     pub residuals: Vec<f64>,
 }
 
+impl ChannelAnalysis {
+    /// The phase of the cycle holding the largest share of the squared error.
+    pub fn worst_phase(&self) -> Option<&PhaseStat> {
+        self.phases
+            .iter()
+            .max_by(|a, b| a.share.total_cmp(&b.share))
+    }
+
+    /// The cross-correlation of largest magnitude (among the significant ones only, with
+    /// `significant_only`).
+    pub fn strongest_xcorr(&self, significant_only: bool) -> Option<&XCorr> {
+        self.xcorr
+            .iter()
+            .filter(|x| x.significant || !significant_only)
+            .max_by(|a, b| a.peak.abs().total_cmp(&b.peak.abs()))
+    }
+}
+
 /// One run.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunAnalysis {

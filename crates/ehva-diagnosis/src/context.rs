@@ -37,12 +37,7 @@ use crate::DiagnoseError;
 
 /// Whether effect `e` can be simulated on `run` of a `kind` dataset with `servovalve`.
 pub fn applies_to_run(e: Effect, run: &Run, kind: DeviceKind, servovalve: ServovalveModel) -> bool {
-    let domain_ok = if kind == DeviceKind::ValveDrive {
-        e.domain().dynamic()
-    } else {
-        e.domain().static_()
-    };
-    if !domain_ok {
+    if !runmodel::effect_applies(e, kind) {
         return false;
     }
     if servovalve == ServovalveModel::TwoStage

@@ -84,7 +84,7 @@ use std::time::Instant;
 
 use ehva_data::{Dataset, DeviceKind, TestKind};
 use ehva_estimate::datafit::{explain_flags, free_symbols, param_set, DataFitOptions, SetupError};
-use ehva_estimate::runmodel::{Model, ModelError};
+use ehva_estimate::runmodel::{self, Model, ModelError};
 use ehva_estimate::{FitError, FitResult, MultiStartOptions, ParamSet};
 use ehva_sim::{Effect, EffectSet, ServovalveModel};
 
@@ -1114,21 +1114,12 @@ fn classify_effects(
     let mut known = EffectSet::NONE;
     let mut not_screened = BTreeMap::new();
     for e in Effect::ALL {
-        let domain_ok = if kind == DeviceKind::ValveDrive {
-            e.domain().dynamic()
-        } else {
-            e.domain().static_()
-        };
-        if !domain_ok {
+        if !runmodel::effect_applies(e, kind) {
             not_screened.insert(
                 e.name().to_string(),
                 format!(
                     "{} effect; the dataset is a {kind} dataset",
-                    if kind == DeviceKind::ValveDrive {
-                        "static"
-                    } else {
-                        "dynamic"
-                    }
+                    runmodel::foreign_domain(kind)
                 ),
             );
             continue;

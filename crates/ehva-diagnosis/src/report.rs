@@ -303,16 +303,11 @@ impl Diagnosis {
             for (ch, c) in &r.channels {
                 let (u, k) = unit(ch);
                 let worst = c
-                    .phases
-                    .iter()
-                    .max_by(|a, b| a.share.total_cmp(&b.share))
+                    .worst_phase()
                     .map(|p| format!("{} {:.0} %", p.phase, 100.0 * p.share))
                     .unwrap_or_default();
                 let xc = c
-                    .xcorr
-                    .iter()
-                    .filter(|x| x.significant)
-                    .max_by(|a, b| a.peak.abs().total_cmp(&b.peak.abs()))
+                    .strongest_xcorr(true)
                     .map(|x| format!(", xcorr {} {:+.2} at lag {}", x.signal, x.peak, x.lag))
                     .unwrap_or_default();
                 let _ = writeln!(
@@ -453,15 +448,11 @@ impl Diagnosis {
             for (ch, c) in &r.channels {
                 let (u, k) = unit(ch);
                 let worst = c
-                    .phases
-                    .iter()
-                    .max_by(|a, b| a.share.total_cmp(&b.share))
+                    .worst_phase()
                     .map(|p| format!("{} ({:.0} %)", p.phase, 100.0 * p.share))
                     .unwrap_or_default();
                 let xc = c
-                    .xcorr
-                    .iter()
-                    .max_by(|a, b| a.peak.abs().total_cmp(&b.peak.abs()))
+                    .strongest_xcorr(false)
                     .map(|x| {
                         format!(
                             "{} {:+.2} at lag {}{}",

@@ -230,9 +230,10 @@ pub fn lift_dataset(
         let pre_t: Vec<f64> = (0..=500).map(|k| k as f64 * 1e-4).collect();
         run.table = Table::new()
             .with("t_s", pre_t.clone())
-            .with("u_V", vec![0.0; pre_t.len()])
-            .with("pA_Pa", vec![0.0; pre_t.len()]);
-        let Prediction::Lift(pre) = predict(&model, &p, DeviceKind::ValveDrive, &run)? else {
+            .with("u_V", vec![0.0; pre_t.len()]);
+        let Prediction::Lift(pre) =
+            predict_from(&model, &p, DeviceKind::ValveDrive, &run, Some(0.0))?
+        else {
             unreachable!("a lift run predicts a lift")
         };
         let pa_rest = *pre.pa_pa.last().expect("pre-roll rows");

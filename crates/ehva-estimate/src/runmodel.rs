@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use ehva_data::{Dataset, DeviceKind, InputKind, Run, TestKind};
 use ehva_sim::drive::{LiftOutput, LiftRun, SimOptions};
 use ehva_sim::statics::{self, StaticOutput, StaticRun, StaticTest, ValveKind};
-use ehva_sim::{EffectSet, Input, Params, ServovalveModel, SimError};
+use ehva_sim::{Effect, EffectSet, Input, Params, ServovalveModel, SimError};
 
 /// Everything that defines a model apart from the data: parameters, switched-on effects, the
 /// servovalve level and the integrator settings.
@@ -168,6 +168,25 @@ pub fn fitted_channels(run: &Run) -> Vec<&'static str> {
                 .is_some_and(|v| v.iter().any(|x| x.is_finite()))
         })
         .collect()
+}
+
+/// Whether effect `e` can act on a dataset of device kind `kind` (MODEL.md 4): the dynamic
+/// table on valve drives (lift traces), the static table on servovalve stands.
+pub fn effect_applies(e: Effect, kind: DeviceKind) -> bool {
+    if kind == DeviceKind::ValveDrive {
+        e.domain().dynamic()
+    } else {
+        e.domain().static_()
+    }
+}
+
+/// The other table's name, for messages about an effect that does not apply to `kind`.
+pub fn foreign_domain(kind: DeviceKind) -> &'static str {
+    if kind == DeviceKind::ValveDrive {
+        "static"
+    } else {
+        "dynamic"
+    }
 }
 
 fn valve_kind(kind: DeviceKind) -> Option<ValveKind> {

@@ -433,8 +433,6 @@ pub fn diag_outcome(
     diagnosis: Diagnosis,
     rtol: Option<f64>,
 ) -> Result<DiagOutcome> {
-    // The final model for the figures: its effects and estimates on the base model, with the
-    // integrator settings of the fit.
     let mut effects = EffectSet::NONE;
     for e in diagnosis
         .final_model

@@ -751,9 +751,7 @@ fn diagnose_section(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<(
         for (ch, c) in &ra.channels {
             let (u, k) = channel_unit(ch);
             let worst = c
-                .phases
-                .iter()
-                .max_by(|a, b| a.share.total_cmp(&b.share))
+                .worst_phase()
                 .map(|p| {
                     format!(
                         "{} ({:.0} % of the squared error)",
@@ -1094,7 +1092,7 @@ pub fn results_json(
     for (st, (_, o)) in study.stages.iter().zip(outcomes) {
         let body = match o {
             Outcome::Fit(f) => json!({
-                "fit": serde_json::to_value(output::fit_json(&f.fit, &f.fixed, None))?,
+                "fit": serde_json::to_value(output::fit_json(&f.fit, &f.fixed))?,
                 "fixed_from": f.fixed_from,
                 "thinned_rows": f.thinned,
             }),

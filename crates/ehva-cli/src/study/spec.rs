@@ -1029,23 +1029,10 @@ impl Study {
     pub fn check_datasets(&self, datasets: &[Option<&Dataset>]) -> Result<(), StudyError> {
         for (st, ds) in self.stages.iter().zip(datasets) {
             let Some(ds) = ds else { continue };
-            let ids = || {
-                ds.runs
-                    .iter()
-                    .map(|r| r.id.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            };
             let has = |r: &str| ds.runs.iter().any(|x| x.id == r);
-            let is_drive = ds.device.kind == DeviceKind::ValveDrive;
             for (j, e) in st.effects.iter().enumerate() {
                 let e = Effect::from_name(e).expect("checked on parse");
-                let ok = if is_drive {
-                    e.domain().dynamic()
-                } else {
-                    e.domain().static_()
-                };
-                if !ok {
+                if !ehva_estimate::runmodel::effect_applies(e, ds.device.kind) {
                     return Err(self.stage_err(
                         st,
                         &format!("effects[{j}]"),
@@ -1073,7 +1060,11 @@ impl Study {
                         return Err(self.stage_err(
                             st,
                             &format!("runs[{j}]"),
-                            format!("no run `{r}` in dataset {} (runs: {})", ds.meta.name, ids()),
+                            format!(
+                                "no run `{r}` in dataset {} (runs: {})",
+                                ds.meta.name,
+                                ds.run_ids()
+                            ),
                         ));
                     }
                 }
@@ -1084,7 +1075,11 @@ impl Study {
                         return Err(self.stage_err(
                             st,
                             &format!("lift_runs[{j}]"),
-                            format!("no run `{r}` in dataset {} (runs: {})", ds.meta.name, ids()),
+                            format!(
+                                "no run `{r}` in dataset {} (runs: {})",
+                                ds.meta.name,
+                                ds.run_ids()
+                            ),
                         ))
                     }
                     Some(run) if run.test != ehva_data::TestKind::LiftTrace => {
@@ -1102,7 +1097,11 @@ impl Study {
                     return Err(self.stage_err(
                         st,
                         &format!("run_titles.{r}"),
-                        format!("no run `{r}` in dataset {} (runs: {})", ds.meta.name, ids()),
+                        format!(
+                            "no run `{r}` in dataset {} (runs: {})",
+                            ds.meta.name,
+                            ds.run_ids()
+                        ),
                     ));
                 }
             }
@@ -1112,7 +1111,11 @@ impl Study {
                         return Err(self.stage_err(
                             st,
                             &format!("reference.values.{r}"),
-                            format!("no run `{r}` in dataset {} (runs: {})", ds.meta.name, ids()),
+                            format!(
+                                "no run `{r}` in dataset {} (runs: {})",
+                                ds.meta.name,
+                                ds.run_ids()
+                            ),
                         ));
                     }
                 }
@@ -1177,11 +1180,7 @@ impl Study {
                         "no run `{}` in dataset {} (runs: {})",
                         t.run,
                         ds.meta.name,
-                        ds.runs
-                            .iter()
-                            .map(|r| r.id.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", ")
+                        ds.run_ids()
                     ),
                 ));
             };

@@ -72,11 +72,6 @@ pub struct FitJson<'a> {
     pub warnings: &'a [String],
     pub multistart: Option<&'a MultiStartSummary>,
     pub details: &'a [ParamReport],
-    /// Wall time of the fit in seconds (filled by the caller; `None`, and left out of the
-    /// document, when not measured: files written by `ehva` carry no timings, so the same
-    /// command gives the same bytes).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub elapsed_s: Option<f64>,
 }
 
 /// The fitted shared values and `fixed`, by symbol (what [`param_toml`] writes flat).
@@ -91,11 +86,7 @@ pub fn flat_parameters(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> BTree
 }
 
 /// The JSON document; `fixed` are the values of the fixed-parameter file (echoed).
-pub fn fit_json<'a>(
-    fit: &'a DatasetFit,
-    fixed: &'a BTreeMap<String, f64>,
-    elapsed_s: Option<f64>,
-) -> FitJson<'a> {
+pub fn fit_json<'a>(fit: &'a DatasetFit, fixed: &'a BTreeMap<String, f64>) -> FitJson<'a> {
     let r = &fit.result;
     let mut parameters = flat_parameters(fit, fixed);
     for s in fit.params.free_specs() {
@@ -169,7 +160,6 @@ pub fn fit_json<'a>(
         warnings: &fit.warnings,
         multistart: r.multistart.as_ref(),
         details: &r.details,
-        elapsed_s,
     }
 }
 

@@ -409,7 +409,7 @@ fn outputs_carry_what_the_cli_promises() {
         t.get("stderr").unwrap().get("K_QT").is_none(),
         "fixed values have no error"
     );
-    let j = serde_json::to_value(output::fit_json(&fit, &fixed, Some(0.5))).unwrap();
+    let j = serde_json::to_value(output::fit_json(&fit, &fixed)).unwrap();
     for k in [
         "parameters",
         "stderr",
