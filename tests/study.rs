@@ -258,6 +258,14 @@ fn a_failed_run_overwrites_nothing() {
         .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
         .collect();
     assert!(leftovers.is_empty(), "no staging folders left");
+    // an output path that is not ehva's is refused before the stages run (exit 2)
+    let foreign = d.join("notes.txt");
+    std::fs::write(&foreign, "mine").unwrap();
+    let o = ehva(["run", &s(&study), "--out", &s(&foreign)]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("refusing to replace"), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("done in"), "refused before the work");
+    assert_eq!(std::fs::read_to_string(&foreign).unwrap(), "mine");
 }
 
 #[test]
