@@ -18,7 +18,8 @@ fn validate_every_bundled_dataset() {
             stdout(&o),
             stderr(&o)
         );
-        assert!(stdout(&o).contains("runs"), "{}", stdout(&o));
+        // "1 run;" or "N runs;" (seed003-step and seed003-readings have one run each)
+        assert!(stdout(&o).contains(" run"), "{}", stdout(&o));
     }
 }
 
@@ -216,13 +217,8 @@ fn simulate_every_bundled_dataset() {
         assert_eq!(o.status.code(), Some(0), "{name}: {}", stderr(&o));
         let (sim, _) = ehva_data::load(&out).unwrap();
         for run in &sim.runs {
-            let ch = if run.test == ehva_data::TestKind::BlockedLoadPressure {
-                "pl_Pa"
-            } else if run.test == ehva_data::TestKind::LiftTrace {
-                "y_m"
-            } else {
-                "q_m3s"
-            };
+            // the test's first measured channel (pl_Pa, y_m, q_m3s, amplitude_dB, dp_Pa)
+            let ch = run.test.measured_columns()[0];
             let v = run
                 .table
                 .get(ch)

@@ -705,3 +705,68 @@ fn diagnose_json_report_and_fix() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// The real valve as shared (`../shared`): its pressure-flow run states no supply. `validate`,
+/// `fit` and `diagnose` refuse it up front (exit 2) naming the run and the key, never only
+/// "all multi-start runs failed".
+#[test]
+fn a_run_without_a_condition_the_model_needs_is_refused_naming_run_and_key() {
+    let d = tmp("no-supply").join("data");
+    copy_dataset(&root().join("datasets/real-servovalve-5329"), &d);
+    let toml = d.join("dataset.toml");
+    let text = std::fs::read_to_string(&toml).unwrap();
+    let (head, tail) = text.split_at(text.find("id = \"performance\"").unwrap());
+    let tail = tail.replace("supply_pressure_Pa = 2.0684e7\n", "");
+    assert!(!tail.contains("supply_pressure_Pa"));
+    std::fs::write(&toml, format!("{head}{tail}")).unwrap();
+    let out = d.parent().unwrap().join("out");
+    for cmd in [
+        vec!["validate".to_string(), d.display().to_string()],
+        vec![
+            "fit".into(),
+            d.display().to_string(),
+            "--out".into(),
+            out.display().to_string(),
+        ],
+        vec!["diagnose".into(), d.display().to_string(), "--quiet".into()],
+    ] {
+        let o = ehva(&cmd);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{cmd:?}: {}{err}", stdout(&o));
+        assert!(
+            err.contains("`performance`") && err.contains("supply_pressure_Pa"),
+            "{cmd:?}: {err}"
+        );
+        assert!(!err.contains("multi-start"), "{cmd:?}: {err}");
+    }
+    assert!(!out.exists(), "a refused fit writes nothing");
+}
+
+/// Clearance leakage hidden alone in lift traces, larger than in the single-effect suite: the
+/// chamber's pressure-dependent stiffness (`air_entrainment`) can mop up the rest of its
+/// signature once it is in, but no second effect may be kept; backward elimination drops any
+/// that forward selection added (and says so).
+#[test]
+fn clearance_leakage_alone_keeps_no_redundant_second_effect() {
+    let ds = lift_set(321, "clearance_leakage", |p, r| {
+        p.c_r = r.range(4.5e-6, 6e-6)
+    });
+    let v = expect_selected(&ds, "lift-clearance-alone", &["clearance_leakage"]);
+    if let Some(b) = v["backward"].as_array() {
+        for t in b {
+            let kept = t["kept"].as_bool().unwrap();
+            assert_eq!(
+                kept,
+                t["effect"] == "clearance_leakage"
+                    || !t["note"].as_str().unwrap().starts_with("dropped"),
+                "{t}"
+            );
+        }
+        assert!(!names(&v["dropped"]).contains(&"clearance_leakage".to_string()));
+        assert!(
+            v["verdict"].as_str().unwrap().contains("dropped"),
+            "{}",
+            v["verdict"]
+        );
+    }
+}

@@ -2,7 +2,11 @@
 mod browser;
 mod cli;
 mod common;
+mod design;
 mod diagnose;
+mod double;
+mod dynamic;
+mod er;
 mod fit;
 mod seeds;
 mod sim;

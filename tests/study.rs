@@ -282,9 +282,12 @@ fn shipped_studies_parse_and_check_refuses_a_folder_without_studies() {
     for p in &studies {
         let text = std::fs::read_to_string(p).unwrap();
         let t: toml::Table = text.parse().unwrap();
-        assert_eq!(
-            t["format"].as_str(),
-            Some("ehva-study/1"),
+        // a staged study, or a design study that `ehva run` hands to `ehva design`
+        assert!(
+            matches!(
+                t["format"].as_str(),
+                Some("ehva-study/1") | Some("ehva-design/1")
+            ),
             "{}",
             p.display()
         );

@@ -32,6 +32,13 @@ pub fn validate(dir: &Path) -> Result<i32> {
             let list: Vec<String> = o.iter().map(|(k, v)| format!("{k}={v}")).collect();
             println!("  {}: [run.params] {}", run.id, list.join(" "));
         }
+        // the model layer's rule (runmodel::check_run), the one simulate, fit and diagnose use
+        runmodel::check_run(ds.device.kind, run).with_context(|| {
+            format!(
+                "{} follows the ehva-dataset/1 layout, but the model cannot be evaluated on it",
+                dir.display()
+            )
+        })?;
     }
     if ds.meta.inputs_only() {
         println!(
@@ -77,7 +84,7 @@ pub fn build_model(args: &ModelArgs, ds: &Dataset) -> Result<(Model, Vec<String>
             return Err(InputError(format!(
                 "effect `{e}` does not apply to a {} dataset (it is a {} effect; see `ehva effects`)",
                 ds.device.kind,
-                runmodel::foreign_domain(ds.device.kind)
+                runmodel::foreign_domain(e)
             ))
             .into());
         }
@@ -104,14 +111,32 @@ pub fn build_model(args: &ModelArgs, ds: &Dataset) -> Result<(Model, Vec<String>
     let mut model = Model::new(params, effects);
     model.servovalve = match args.servovalve.as_str() {
         "two-stage" => ServovalveModel::TwoStage,
+        "flapper-nozzle" => ServovalveModel::FlapperNozzle,
+        "auto" => pilot_model(ds)?,
         _ => ServovalveModel::Reduced,
     };
     model.sim.rtol = args.rtol;
     Ok((model, notes))
 }
 
-/// Columns of a run that drive the model (copied to a simulated dataset).
-const INPUT_COLUMNS: &[&str] = &["sample", "t_s", "u_V", "i_A", "dp_Pa", "pcyl_Pa", "pS_Pa"];
+/// The servovalve model a dataset's `[device] pilot_model` names (MODEL.md 1.4); `reduced`
+/// without one.
+fn pilot_model(ds: &Dataset) -> Result<ServovalveModel> {
+    match ds.device.pilot_model.as_deref() {
+        None => Ok(ServovalveModel::Reduced),
+        Some("flapper_nozzle_seed003") => Ok(ServovalveModel::FlapperNozzle),
+        Some(other) => Err(InputError(format!(
+            "[device] pilot_model = `{other}` is unknown (known: flapper_nozzle_seed003)"
+        ))
+        .into()),
+    }
+}
+
+/// Columns of a run that drive the model (copied to a simulated dataset), unless the test
+/// predicts them (the ER valve's tests drive with `q_m3s`, `e_kVmm` or `pd_Pa`).
+const INPUT_COLUMNS: &[&str] = &[
+    "sample", "t_s", "u_V", "i_A", "dp_Pa", "pcyl_Pa", "pS_Pa", "f_Hz", "q_m3s", "e_kVmm", "pd_Pa",
+];
 
 /// The simulated twin of a dataset: the runs' input columns plus the simulated channels.
 pub fn simulated_dataset(ds: &Dataset, preds: &[Prediction], source: &str) -> Dataset {
@@ -125,7 +150,8 @@ pub fn simulated_dataset(ds: &Dataset, preds: &[Prediction], source: &str) -> Da
     for (run, pred) in out.runs.iter_mut().zip(preds) {
         let input_col = run.input().map(|(k, _)| k.column());
         let mut table = Table::new();
-        for c in INPUT_COLUMNS {
+        let predicted = runmodel::model_channels(run.test);
+        for c in INPUT_COLUMNS.iter().filter(|c| !predicted.contains(c)) {
             if let Some(v) = run.table.get(c) {
                 table.columns.push(Column::new(*c, v.to_vec()));
             }
@@ -143,11 +169,37 @@ pub fn simulated_dataset(ds: &Dataset, preds: &[Prediction], source: &str) -> Da
     out
 }
 
+/// Dotted metric names (`step.q_m3s.max`) as nested JSON objects.
+fn nested_metrics(metrics: &std::collections::BTreeMap<String, f64>) -> Value {
+    let mut root = serde_json::Map::new();
+    for (key, v) in metrics {
+        let mut parts: Vec<&str> = key.split('.').collect();
+        let last = parts.pop().unwrap_or_default();
+        let mut node = Some(&mut root);
+        for part in parts {
+            node = node.and_then(|n| {
+                n.entry(part.to_string())
+                    .or_insert_with(|| json!({}))
+                    .as_object_mut()
+            });
+        }
+        if let Some(n) = node {
+            n.insert(last.to_string(), json!(v));
+        }
+    }
+    Value::Object(root)
+}
+
 /// Per-run metrics for `metrics.json`.
 fn run_metrics(ds: &Dataset, preds: &[Prediction], rpm_default: Option<f64>) -> Result<Value> {
     let mut runs = serde_json::Map::new();
     for (run, pred) in ds.runs.iter().zip(preds) {
         let Prediction::Lift(out) = pred else {
+            if let Prediction::Traces(t) = pred {
+                if !t.metrics.is_empty() {
+                    runs.insert(run.id.clone(), nested_metrics(&t.metrics));
+                }
+            }
             continue;
         };
         let (_, input) = run.input().context("lift run without input")?;
@@ -231,13 +283,18 @@ pub fn simulate(a: &SimulateArgs) -> Result<i32> {
         a.out.display()
     );
     let runs = metrics["runs"].as_object().cloned().unwrap_or_default();
-    if !runs.is_empty() {
+    if runs.values().any(|m| m.get("opening_delay_s").is_some()) {
         println!(
             "{:<22} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9}",
             "run", "delay ms", "open ms", "close ms", "seat m/s", "lift mm", "ACS degmm"
         );
         for run in &ds.runs {
-            let Some(m) = runs.get(&run.id) else { continue };
+            let Some(m) = runs
+                .get(&run.id)
+                .filter(|m| m.get("opening_delay_s").is_some())
+            else {
+                continue;
+            };
             let g = |k: &str| m[k].as_f64();
             println!(
                 "{:<22} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9}",
@@ -278,6 +335,7 @@ pub fn effects() -> Result<i32> {
             Domain::Dynamic => "dynamic",
             Domain::Static => "static",
             Domain::Both => "dynamic+static",
+            Domain::Servo => "servovalve dynamics",
         };
         println!("{:<20} [{dom}] {}", e.name(), e.summary());
         for p in e.params() {

@@ -67,8 +67,9 @@ pub struct DiagnoseArgs {
     /// Profile-likelihood intervals for baseline and final parameters (slow on lift traces).
     #[arg(long)]
     pub profiles: bool,
-    /// Servovalve model: `reduced` (MODEL.md 1.2) or `two-stage` (1.3).
-    #[arg(long, default_value = "reduced", value_parser = ["reduced", "two-stage"])]
+    /// Servovalve model: `reduced` (MODEL.md 1.2), `two-stage` (1.3), `flapper-nozzle` (1.4) or
+    /// `auto` (the dataset's `[device] pilot_model`, else `reduced`).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "reduced", "two-stage", "flapper-nozzle"])]
     pub servovalve: String,
     /// Relative tolerance of the lift-trace integrator (default 1e-7).
     #[arg(long)]
@@ -163,11 +164,15 @@ pub fn run(a: &DiagnoseArgs) -> Result<i32> {
                 .partition(|&e| runmodel::effect_applies(e, ds.device.kind));
             if !wrong.is_empty() {
                 let names: Vec<&str> = wrong.iter().map(|e| e.name()).collect();
+                let tables: Vec<String> = wrong
+                    .iter()
+                    .map(|&e| format!("{e}: {}", runmodel::foreign_domain(e)))
+                    .collect();
                 let msg = format!(
-                    "--effects: {} cannot act on a {} dataset ({} effects; see `ehva effects`)",
+                    "--effects: {} cannot act on a {} dataset (tables {}; see `ehva effects`)",
                     names.join(", "),
                     ds.device.kind,
-                    runmodel::foreign_domain(ds.device.kind)
+                    tables.join(", ")
                 );
                 if ok.is_empty() {
                     return Err(bad(msg));

@@ -66,8 +66,9 @@ pub struct FitArgs {
     /// Worker threads (default: all cores).
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
-    /// Servovalve model: `reduced` (MODEL.md 1.2) or `two-stage` (1.3).
-    #[arg(long, default_value = "reduced", value_parser = ["reduced", "two-stage"])]
+    /// Servovalve model: `reduced` (MODEL.md 1.2), `two-stage` (1.3), `flapper-nozzle` (1.4) or
+    /// `auto` (the dataset's `[device] pilot_model`, else `reduced`).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "reduced", "two-stage", "flapper-nozzle"])]
     pub servovalve: String,
     /// Relative tolerance of the lift-trace integrator (default 1e-7 for fits: finite
     /// differences need the simulation far smoother than the data; a looser value is used as

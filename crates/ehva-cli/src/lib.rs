@@ -5,6 +5,7 @@
 //! file, row and column where the input has them; no panic or backtrace reaches the user.
 
 mod commands;
+mod design_cmd;
 mod diagnose_cmd;
 mod fit_cmd;
 pub mod outdir;
@@ -90,6 +91,15 @@ enum Command {
     /// one line per threshold when all hold; 1 naming study, stage, run, channel and margin
     /// when an RMS exceeds its limit; 2 for a bad study file (file and key named).
     Check(study::CheckArgs),
+    /// Design the closing command that seats the valve softly within a closing-time limit.
+    ///
+    /// For each lift run of DIR: the recorded opening, then a piecewise-constant voltage
+    /// (full return, a braking level, a hold level; switches on the sample grid) with the
+    /// lowest worst-case seating velocity over draws from the fit's uncertainty, closing
+    /// within --max-closing-time-s, full lift held, no re-opening or second impact. Writes OUT
+    /// as an inputs-only dataset of the commands plus design.json (95 % bands, modes A and B,
+    /// trade-off against T, tolerated uncertainty); --report DIR an HTML page.
+    Design(Box<design_cmd::DesignArgs>),
     /// List the effect catalogue (MODEL.md section 4): names, domain, parameters and nulls.
     Effects,
     /// List the parameter symbols (MODEL.md section 5) with units and defaults.
@@ -104,8 +114,9 @@ pub struct ModelArgs {
     /// Comma-separated effects to switch on (see `ehva effects`).
     #[arg(long, value_name = "e1,e2", default_value = "")]
     pub effects: String,
-    /// Servovalve model: `reduced` (MODEL.md 1.2) or `two-stage` (1.3).
-    #[arg(long, default_value = "reduced", value_parser = ["reduced", "two-stage"])]
+    /// Servovalve model: `reduced` (MODEL.md 1.2), `two-stage` (1.3), `flapper-nozzle` (1.4) or
+    /// `auto` (the dataset's `[device] pilot_model`, else `reduced`).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "reduced", "two-stage", "flapper-nozzle"])]
     pub servovalve: String,
     /// Relative tolerance of the lift-trace integrator.
     #[arg(long, default_value_t = ehva_sim::drive::SimOptions::default().rtol)]
@@ -153,6 +164,7 @@ where
         Command::Diagnose(a) => diagnose_cmd::run(&a),
         Command::Run(a) => study::run(&a),
         Command::Check(a) => study::check(&a),
+        Command::Design(a) => design_cmd::run(&a),
         Command::Effects => commands::effects(),
         Command::Params => commands::params(),
     };

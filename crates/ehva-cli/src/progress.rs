@@ -54,18 +54,20 @@ impl Progress {
             return;
         }
         let mut e = std::io::stderr().lock();
+        let elapsed = self.start.elapsed().as_secs_f64();
+        let eta = eta_text(elapsed, done, self.total);
         if self.tty {
             let width = 30;
             let filled = width * done / self.total;
             let _ = write!(
                 e,
-                "\r\x1b[2K{} [{}{}] {}/{} {:.1}s",
+                "\r\x1b[2K{} [{}{}] {}/{} {:.1}s{eta}",
                 self.label,
                 "=".repeat(filled),
                 " ".repeat(width - filled),
                 done,
                 self.total,
-                self.start.elapsed().as_secs_f64()
+                elapsed
             );
             let _ = e.flush();
         } else {
@@ -75,11 +77,8 @@ impl Progress {
             if done == 0 || done == self.total || (due && done != last.1) {
                 let _ = writeln!(
                     e,
-                    "{}: {}/{} ({:.1}s)",
-                    self.label,
-                    done,
-                    self.total,
-                    self.start.elapsed().as_secs_f64()
+                    "{}: {}/{} ({:.1}s{eta})",
+                    self.label, done, self.total, elapsed
                 );
                 *last = (Instant::now(), done);
             }
@@ -92,6 +91,16 @@ impl Progress {
             let _ = writeln!(e);
         }
     }
+}
+
+/// `", about N s left"` once some work is done and some remains (the mean rate so far);
+/// empty otherwise.
+fn eta_text(elapsed_s: f64, done: usize, total: usize) -> String {
+    if done == 0 || done >= total {
+        return String::new();
+    }
+    let left = elapsed_s / done as f64 * (total - done) as f64;
+    format!(", about {left:.0} s left")
 }
 
 /// Progress bars per phase of the estimation core (one line per phase off a terminal).
@@ -138,5 +147,17 @@ impl PhaseBars {
         if let Some((_, _, _, bar)) = st.take() {
             bar.finish();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::eta_text;
+
+    #[test]
+    fn eta_from_the_mean_rate_and_only_while_work_remains() {
+        assert_eq!(eta_text(3.0, 1, 4), ", about 9 s left");
+        assert_eq!(eta_text(3.0, 0, 4), "");
+        assert_eq!(eta_text(3.0, 4, 4), "");
     }
 }

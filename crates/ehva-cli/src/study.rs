@@ -12,6 +12,7 @@
 //! overwrites nothing. No timestamps or timings go into the files, so the same study gives
 //! the same bytes.
 
+pub mod er;
 pub mod exec;
 pub mod figs;
 pub mod gate;
@@ -126,8 +127,29 @@ fn run_stages(
     Ok(done)
 }
 
+/// The format of a design study (docs/DESIGN.md), which `ehva run` hands to `ehva design`.
+const DESIGN_FORMAT: &str = "ehva-design/1";
+
+/// The `format` a study file declares; `None` when it cannot be read or says none (the study
+/// loader then reports the problem with its file and key).
+fn declared_format(path: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let t: toml::Table = text.parse().ok()?;
+    t.get("format")?.as_str().map(str::to_string)
+}
+
 /// `ehva run`.
 pub fn run(a: &RunArgs) -> Result<i32> {
+    if declared_format(&a.study).as_deref() == Some(DESIGN_FORMAT) {
+        if a.out.is_some() {
+            return Err(InputError(format!(
+                "{}: a design study names its own output folders (`out`, `report`); --out does not apply",
+                a.study.display()
+            ))
+            .into());
+        }
+        return crate::design_cmd::run_study(&a.study);
+    }
     let study = spec::load(&a.study).map_err(bad)?;
     let all: Vec<usize> = (0..study.stages.len()).collect();
     let datasets = load_datasets(&study, &all)?;
@@ -236,13 +258,20 @@ pub fn check(a: &CheckArgs) -> Result<i32> {
     let t0 = Instant::now();
     // Every file parsed and its gated datasets checked before any fit runs.
     let mut studies = Vec::new();
+    let mut lines = Vec::new();
     for f in study_files(&a.path)? {
+        if declared_format(&f).as_deref() == Some(DESIGN_FORMAT) {
+            let name = f.file_stem().unwrap_or_default().to_string_lossy();
+            lines.push(format!(
+                "--   {name}: a design study (`ehva run` it), no thresholds"
+            ));
+            continue;
+        }
         let s = spec::load(&f).map_err(bad)?;
         let which = s.gated_stages();
         let ds = load_datasets(&s, &which)?;
         studies.push((s, which, ds));
     }
-    let mut lines = Vec::new();
     let mut failed = 0usize;
     let mut total = 0usize;
     for (study, which, datasets) in &studies {

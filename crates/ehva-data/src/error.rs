@@ -176,6 +176,14 @@ pub enum DataError {
         previous_row: usize,
     },
 
+    #[error("{}: row {row}, column {column}: {value} is not positive (a frequency response's f_Hz must be > 0)", path.display())]
+    NotPositive {
+        path: PathBuf,
+        row: usize,
+        column: String,
+        value: f64,
+    },
+
     #[error("{}: no usable data rows ({read} read, all skipped or none)", path.display())]
     NoRows { path: PathBuf, read: usize },
 
@@ -221,6 +229,7 @@ impl DataError {
             | MissingColumn { path, .. }
             | MissingCondition { path, .. }
             | NotIncreasing { path, .. }
+            | NotPositive { path, .. }
             | NoRows { path, .. }
             | BadCommand { path, .. }
             | WriteRefused { path, .. }
@@ -236,7 +245,8 @@ impl DataError {
             | NotANumber { row, .. }
             | NonFinite { row, .. }
             | ConversionOverflow { row, .. }
-            | NotIncreasing { row, .. } => Some(*row),
+            | NotIncreasing { row, .. }
+            | NotPositive { row, .. } => Some(*row),
             Csv { row, .. } => *row,
             _ => None,
         }

@@ -108,6 +108,9 @@ pub struct Device {
     pub params: BTreeMap<String, f64>,
     /// `[device.notes]`: free text per symbol.
     pub notes: BTreeMap<String, String>,
+    /// `[device] pilot_model`: the servovalve model by name (MODEL.md 1.4:
+    /// `"flapper_nozzle_seed003"`); `None` = the workbench's default for the kind.
+    pub pilot_model: Option<String>,
 }
 
 impl Device {
@@ -116,13 +119,17 @@ impl Device {
             kind,
             params: BTreeMap::new(),
             notes: BTreeMap::new(),
+            pilot_model: None,
         }
     }
 }
 
 impl PartialEq for Device {
     fn eq(&self, o: &Self) -> bool {
-        self.kind == o.kind && same_maps(&self.params, &o.params) && self.notes == o.notes
+        self.kind == o.kind
+            && same_maps(&self.params, &o.params)
+            && self.notes == o.notes
+            && self.pilot_model == o.pilot_model
     }
 }
 
@@ -175,6 +182,10 @@ named_enum!(
         ServovalveThreeWay => "servovalve_3way",
         ServovalveFourWay => "servovalve_4way",
         ValveDrive => "valve_drive",
+        /// Double-acting drive (MODEL.md 3.4): chamber A opens, chamber B closes.
+        ValveDriveDouble => "valve_drive_double",
+        /// ER pilot-stage servovalve (MODEL.md 6, seed 002).
+        ServovalveEr => "servovalve_er",
     }
 );
 
@@ -186,6 +197,16 @@ named_enum!(
         InternalLeakage => "internal_leakage",
         PressureFlow => "pressure_flow",
         LiftTrace => "lift_trace",
+        /// Dynamic servovalve test (DATA.md, ISO 10770-1): a current step at no load.
+        StepResponse => "step_response",
+        /// Dynamic servovalve test (DATA.md): amplitude and phase per frequency.
+        FrequencyResponse => "frequency_response",
+        /// ER valve static law (MODEL.md 6.1, seed 002 Fig. 6): drop against flow and field.
+        ErPressureDrop => "er_pressure_drop",
+        /// ER servovalve output flow against the control pressure difference (seed 002 Fig. 15).
+        FlowVsControlPressure => "flow_vs_control_pressure",
+        /// ER servovalve output flow against the field amplitude (seed 002 Fig. 16).
+        FlowVsField => "flow_vs_field",
     }
 );
 
@@ -210,10 +231,19 @@ impl DeviceKind {
             DeviceKind::ServovalveFourWay => {
                 matches!(
                     test,
-                    NoLoadFlow | BlockedLoadPressure | InternalLeakage | PressureFlow
+                    NoLoadFlow
+                        | BlockedLoadPressure
+                        | InternalLeakage
+                        | PressureFlow
+                        | StepResponse
+                        | FrequencyResponse
                 )
             }
-            DeviceKind::ValveDrive => test == LiftTrace,
+            DeviceKind::ValveDrive | DeviceKind::ValveDriveDouble => test == LiftTrace,
+            DeviceKind::ServovalveEr => matches!(
+                test,
+                FrequencyResponse | ErPressureDrop | FlowVsControlPressure | FlowVsField
+            ),
         }
     }
 
@@ -236,6 +266,11 @@ impl TestKind {
             TestKind::BlockedLoadPressure => &["pl_Pa"],
             TestKind::PressureFlow => &["dp_Pa", "q_m3s"],
             TestKind::LiftTrace => &["t_s", "y_m"],
+            TestKind::StepResponse => &["t_s", "q_m3s"],
+            TestKind::FrequencyResponse => &["f_Hz", "amplitude_dB", "phase_deg"],
+            TestKind::ErPressureDrop => &["q_m3s", "e_kVmm", "dp_Pa"],
+            TestKind::FlowVsControlPressure => &["pd_Pa", "q_m3s"],
+            TestKind::FlowVsField => &["e_kVmm", "q_m3s"],
         }
     }
 
@@ -246,13 +281,33 @@ impl TestKind {
             TestKind::NoLoadFlow | TestKind::InternalLeakage | TestKind::PressureFlow => &["q_m3s"],
             TestKind::BlockedLoadPressure => &["pl_Pa"],
             TestKind::LiftTrace => &["y_m"],
+            TestKind::StepResponse => &["q_m3s"],
+            TestKind::FrequencyResponse => &["amplitude_dB", "phase_deg"],
+            TestKind::ErPressureDrop => &["dp_Pa"],
+            TestKind::FlowVsControlPressure | TestKind::FlowVsField => &["q_m3s"],
         }
     }
 
     /// Whether an input column (`i_A` or `u_V`) is required. For `pressure_flow` the input is
     /// the condition `input_A` or `input_V` instead.
     pub fn needs_input_column(self) -> bool {
-        self != TestKind::PressureFlow
+        !matches!(
+            self,
+            TestKind::PressureFlow
+                | TestKind::FrequencyResponse
+                | TestKind::ErPressureDrop
+                | TestKind::FlowVsControlPressure
+                | TestKind::FlowVsField
+        )
+    }
+
+    /// The column that orders the rows and must be strictly increasing: `t_s` for time
+    /// series, `f_Hz` for a frequency response (which has no time axis).
+    pub fn axis_column(self) -> &'static str {
+        match self {
+            TestKind::FrequencyResponse => "f_Hz",
+            _ => "t_s",
+        }
     }
 
     /// Required numeric conditions of `[[run]]` (DATA.md table). `pressure_flow` also needs
@@ -263,6 +318,46 @@ impl TestKind {
             TestKind::BlockedLoadPressure | TestKind::InternalLeakage => &["supply_pressure_Pa"],
             TestKind::PressureFlow => &[],
             TestKind::LiftTrace => &["supply_pressure_Pa", "spring_preload_N"],
+            TestKind::StepResponse => &["supply_pressure_Pa", "tank_pressure_Pa"],
+            TestKind::FrequencyResponse => &[
+                "supply_pressure_Pa",
+                "tank_pressure_Pa",
+                "input_A",
+                "bias_A",
+                "reference_frequency_Hz",
+            ],
+            TestKind::ErPressureDrop => &[],
+            TestKind::FlowVsControlPressure => &["supply_pressure_Pa", "tank_pressure_Pa"],
+            TestKind::FlowVsField => &[
+                "supply_pressure_Pa",
+                "tank_pressure_Pa",
+                "Q0_m3s",
+                "e_bias_kVmm",
+            ],
+        }
+    }
+
+    /// [`TestKind::required_columns`] for a unit of kind `kind`: the ER servovalve's
+    /// `frequency_response` may leave `phase_deg` out (a paper states amplitudes only;
+    /// docs/DATA-EXTENSIONS.md).
+    pub fn required_columns_for(self, kind: DeviceKind) -> &'static [&'static str] {
+        match (kind, self) {
+            (DeviceKind::ServovalveEr, TestKind::FrequencyResponse) => &["f_Hz", "amplitude_dB"],
+            _ => self.required_columns(),
+        }
+    }
+
+    /// [`TestKind::required_conditions`] for a unit of kind `kind`: the ER servovalve's
+    /// `frequency_response` is driven by fields, not a current (docs/DATA-EXTENSIONS.md).
+    pub fn required_conditions_for(self, kind: DeviceKind) -> &'static [&'static str] {
+        match (kind, self) {
+            (DeviceKind::ServovalveEr, TestKind::FrequencyResponse) => &[
+                "Q0_m3s",
+                "e_bias_kVmm",
+                "e_amp_kVmm",
+                "reference_frequency_Hz",
+            ],
+            _ => self.required_conditions(),
         }
     }
 }

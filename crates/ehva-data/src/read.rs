@@ -63,8 +63,13 @@ pub fn load_with(
     let mut reports = Vec::with_capacity(heads.len());
     for head in heads {
         let csv_path = dir.join(head.run.file_path());
-        let (table, rows_read, skipped) =
-            read_csv(&csv_path, &toml_path, &head.run, meta.inputs_only())?;
+        let (table, rows_read, skipped) = read_csv(
+            &csv_path,
+            &toml_path,
+            &head.run,
+            device.kind,
+            meta.inputs_only(),
+        )?;
         let mut conversions = head.conversions;
         for c in &table.columns {
             if let Some(conv) = &c.conversion {
@@ -399,6 +404,7 @@ fn read_device(
         .parse()
         .map_err(|m| invalid(path, place, "kind", m))?;
     let mut device = Device::new(kind);
+    device.pilot_model = take_string(&mut t, path, place, "pilot_model")?;
     match t.remove("notes") {
         None => {}
         Some(toml::Value::Table(notes)) => {
@@ -593,7 +599,7 @@ fn read_run(
             "given both as a number and as a non-number".into(),
         ));
     }
-    for c in test.required_conditions() {
+    for c in test.required_conditions_for(kind) {
         if !conditions.contains_key(*c) {
             return Err(DataError::MissingCondition {
                 path: path.to_path_buf(),
@@ -716,6 +722,7 @@ fn read_csv(
     path: &Path,
     toml_path: &Path,
     run: &Run,
+    kind: DeviceKind,
     inputs_only: bool,
 ) -> Result<(Table, usize, Vec<Skipped>), DataError> {
     let p = || path.to_path_buf();
@@ -831,7 +838,7 @@ fn read_csv(
         found: found(),
     };
     let mut required = Vec::new();
-    for c in run.test.required_columns() {
+    for c in run.test.required_columns_for(kind) {
         if inputs_only && run.test.measured_columns().contains(c) {
             continue;
         }
@@ -843,7 +850,9 @@ fn read_csv(
             .ok_or_else(|| missing_col("i_A or u_V"))?;
         required.push(i);
     }
-    let t_col = index("t_s");
+    // The row axis: `t_s` (time series) or `f_Hz` (frequency response), strictly increasing.
+    let axis = run.test.axis_column();
+    let t_col = index(axis);
 
     let mut rows_read = 0usize;
     let mut skipped: Vec<Skipped> = Vec::new();
@@ -907,6 +916,14 @@ fn read_csv(
         if let Some(tj) = t_col {
             let t = row[tj];
             if !t.is_nan() {
+                if axis == "f_Hz" && t <= 0.0 {
+                    return Err(DataError::NotPositive {
+                        path: p(),
+                        row: line,
+                        column: columns[tj].source_name.clone(),
+                        value: t,
+                    });
+                }
                 if let Some((prev, prev_line)) = last_t {
                     if t <= prev {
                         return Err(DataError::NotIncreasing {

@@ -1100,3 +1100,77 @@ fn inputs_only_datasets_may_omit_measured_columns() {
     write(&ds, &out).unwrap();
     assert_eq!(load(&out).unwrap().0, ds);
 }
+
+const FREQ_RUN: &str = r#"format = "ehva-dataset/1"
+name = "fr"
+[device]
+kind = "servovalve_4way"
+pilot_model = "flapper_nozzle_seed003"
+[[run]]
+id = "sweep"
+test = "frequency_response"
+supply_pressure_Pa = 2.1e7
+tank_pressure_Pa = 1e5
+output = "q"
+input_A = 0.002
+bias_A = 0.0
+reference_frequency_Hz = 5.0
+"#;
+
+#[test]
+fn frequency_responses_are_ordered_by_f_hz_and_round_trip_with_the_pilot_model() {
+    let csv = "f_Hz,amplitude_dB,phase_deg\n5,0,-2\n50,-0.4,-20\n500,-9,-200\n";
+    let d = with_toml(FREQ_RUN, &[("runs/sweep.csv", csv)]);
+    let (ds, _) = load(d.path()).unwrap();
+    assert_eq!(
+        ds.device.pilot_model.as_deref(),
+        Some("flapper_nozzle_seed003")
+    );
+    assert_eq!(ds.runs[0].test, TestKind::FrequencyResponse);
+    assert_eq!(ds.runs[0].table.get("phase_deg").unwrap()[2], -200.0);
+    let out = TempDir::new("fr-out");
+    let target = out.path().join("copy");
+    write(&ds, &target).unwrap();
+    let (back, _) = load(&target).unwrap();
+    assert_eq!(back, ds);
+    // f_Hz must increase strictly and be positive; the row is named
+    let d = with_toml(
+        FREQ_RUN,
+        &[(
+            "runs/sweep.csv",
+            "f_Hz,amplitude_dB,phase_deg\n5,0,0\n5,0,0\n",
+        )],
+    );
+    assert!(
+        matches!(err_of(&d), DataError::NotIncreasing { row: 3, .. }),
+        "{}",
+        msg(&d)
+    );
+    let d = with_toml(
+        FREQ_RUN,
+        &[(
+            "runs/sweep.csv",
+            "f_Hz,amplitude_dB,phase_deg\n0,0,0\n5,0,0\n",
+        )],
+    );
+    let m = msg(&d);
+    assert!(
+        m.contains("row 2") && m.contains("f_Hz") && m.contains("not positive"),
+        "{m}"
+    );
+    // the measured columns are required unless the dataset is inputs-only
+    let d = with_toml(FREQ_RUN, &[("runs/sweep.csv", "f_Hz,amplitude_dB\n5,0\n")]);
+    assert!(
+        matches!(err_of(&d), DataError::MissingColumn { .. }),
+        "{}",
+        msg(&d)
+    );
+    // a frequency response is a servovalve test: a valve drive cannot perform it
+    let toml = FREQ_RUN.replace("servovalve_4way", "valve_drive");
+    let d = with_toml(&toml, &[("runs/sweep.csv", csv)]);
+    assert!(
+        matches!(err_of(&d), DataError::TestNotSupported { .. }),
+        "{}",
+        msg(&d)
+    );
+}

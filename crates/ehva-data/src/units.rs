@@ -67,6 +67,9 @@ pub const UNITS: &[UnitDef] = &[
     kept("K", "temperature, K"),
     kept("kg", "mass, kg"),
     kept("rad", "angle, rad"),
+    // frequency responses (DATA.md): amplitude ratio and phase as a bench reports them
+    kept("dB", "amplitude ratio, dB"),
+    kept("deg", "angle, degree"),
     kept("m2", "area, m^2"),
     kept("m3", "volume, m^3"),
     // lab units, converted on load
@@ -80,6 +83,11 @@ pub const UNITS: &[UnitDef] = &[
     lab("psi", "Pa", PSI_PA, "pound-force per square inch"),
     lab("mm", "m", 1e-3, "millimetre"),
     lab("um", "m", 1e-6, "micrometre"),
+    // electric field strength: kV/mm is canonical (the ER law's coefficients, MODEL.md 6)
+    kept("kVmm", "field strength, kV/mm"),
+    lab("Vm", "kVmm", 1e-6, "volt per metre"),
+    lab("kVm", "kVmm", 1e-3, "kilovolt per metre"),
+    lab("Vmm", "kVmm", 1e-3, "volt per millimetre"),
 ];
 
 /// Looks a suffix up in [`UNITS`].
@@ -245,5 +253,18 @@ mod tests {
             assert_eq!(c.canonical, c.suffix);
             assert!(u.factor.is_finite() && u.factor > 0.0);
         }
+    }
+
+    #[test]
+    fn field_strength_converts_to_kv_per_mm() {
+        let p = parse_name("e_Vm").unwrap();
+        assert_eq!(p.canonical, "e_kVmm");
+        assert_eq!(p.conversion.unwrap().factor, 1e-6);
+        assert!(parse_name("e_bias_kVmm").unwrap().conversion.is_none());
+        assert_eq!(parse_name("e_kVm").unwrap().canonical, "e_kVmm");
+        assert_eq!(
+            parse_name("e_Vmm").unwrap().conversion.unwrap().factor,
+            1e-3
+        );
     }
 }

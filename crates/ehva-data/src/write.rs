@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::DataError;
-use crate::model::{Dataset, Run, FORMAT};
+use crate::model::{Dataset, DeviceKind, Run, FORMAT};
 use crate::read::{check_file_path, has_non_finite, is_safe_name, load, META_KEYS, RUN_KEYS};
 use crate::units::is_canonical;
 
@@ -134,7 +134,7 @@ fn check(ds: &Dataset, dir: &Path) -> Result<(), DataError> {
         .device
         .params
         .keys()
-        .find(|k| *k == "kind" || *k == "notes")
+        .find(|k| *k == "kind" || *k == "notes" || *k == "pilot_model")
     {
         return Err(bad(format!(
             "[device] parameter {k} clashes with the key of that name"
@@ -177,12 +177,12 @@ fn check(ds: &Dataset, dir: &Path) -> Result<(), DataError> {
                 return Err(w(format!("extra key {k} holds a non-finite number")));
             }
         }
-        check_table(r, ds.meta.inputs_only()).map_err(w)?;
+        check_table(r, ds.device.kind, ds.meta.inputs_only()).map_err(w)?;
     }
     Ok(())
 }
 
-fn check_table(r: &Run, inputs_only: bool) -> Result<(), String> {
+fn check_table(r: &Run, kind: DeviceKind, inputs_only: bool) -> Result<(), String> {
     let n = r.table.n_rows();
     if n == 0 {
         return Err("the table has no rows".into());
@@ -206,7 +206,7 @@ fn check_table(r: &Run, inputs_only: bool) -> Result<(), String> {
             return Err(format!("column {} row {i} is infinite", c.name));
         }
     }
-    let mut required: Vec<&str> = r.test.required_columns().to_vec();
+    let mut required: Vec<&str> = r.test.required_columns_for(kind).to_vec();
     if inputs_only {
         required.retain(|c| !r.test.measured_columns().contains(c));
     }
@@ -428,6 +428,9 @@ pub(crate) fn toml_text(ds: &Dataset) -> String {
         "\n[device]\nkind = {}",
         toml_string(ds.device.kind.as_str())
     );
+    if let Some(pm) = &ds.device.pilot_model {
+        let _ = writeln!(s, "pilot_model = {}", toml_string(pm));
+    }
     for (k, v) in &ds.device.params {
         let _ = writeln!(s, "{} = {}", toml_key(k), toml_float(*v));
     }

@@ -236,6 +236,7 @@ pub fn static_phases(x_m: &[f64], p: &Params, kind: DeviceKind) -> Vec<&'static 
 
 const LIFT_PHASES: [&str; 6] = ["rest", "opening", "overshoot", "hold", "closing", "seating"];
 const STATIC_PHASES: [&str; 3] = ["null", "flow", "saturation"];
+const TRACE_PHASES: [&str; 1] = ["run"];
 
 fn phase_stats(res: &[f64], labels: &[&'static str], order: &[&str]) -> Vec<PhaseStat> {
     let total: f64 = res.iter().map(|r| r * r).sum();
@@ -316,6 +317,12 @@ fn analyse_run(
             static_phases(&o.x_m, &p, ctx.ds.device.kind),
             &STATIC_PHASES,
             vec![("x", o.x_m.as_slice()), ("pA", o.pa_pa.as_slice())],
+        ),
+        // A generic device's traces (step and frequency responses, ...): one phase, no states.
+        Prediction::Traces(_) => (
+            vec![TRACE_PHASES[0]; run.table.n_rows()],
+            &TRACE_PHASES,
+            vec![],
         ),
     };
     let mut out = RunAnalysis {

@@ -45,6 +45,17 @@ pub fn applies_to_run(e: Effect, run: &Run, kind: DeviceKind, servovalve: Servov
     {
         return false;
     }
+    // MODEL.md 1.4.2: on the dynamic servovalve tests only some effects act (the rest are at
+    // their nulls there), and the servovalve-dynamics effects act on nothing else
+    if matches!(
+        run.test,
+        TestKind::StepResponse | TestKind::FrequencyResponse
+    ) {
+        return runmodel::dynamic_effect_acts(e, servovalve, run.test);
+    }
+    if e.domain() == ehva_sim::Domain::Servo {
+        return false;
+    }
     if e == Effect::SensorLag && run.test != TestKind::LiftTrace && run.t_s().is_none() {
         return false;
     }

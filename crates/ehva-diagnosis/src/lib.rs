@@ -32,7 +32,13 @@
 //!      `screen_level`), so that an ambiguity is seen even when one of a pair screens weakly;
 //!    * *decide by evidence* (the rules below), add the winner, repeat until nothing more is
 //!      significant.
-//! 4. **Extends and measures**: the final model's parameters with standard errors (and profile
+//! 4. **Eliminates backward** (`backward.rs`): with two or more selected, each is tested against
+//!    the model holding all the others with the same LRT, AIC, BIC and held-out rules; what
+//!    no longer earns its place is dropped (reported in `backward` and `dropped`).
+//! 5. **Bounds what it did not find** ([`detect`]): for every screened effect not in the final
+//!    model, the smallest magnitude this dataset would have revealed with 80 % power
+//!    (`detectability`; with "no discrepancy found" also the one-sentence `detection_bound`).
+//! 6. **Extends and measures**: the final model's parameters with standard errors (and profile
 //!    intervals on request), train and held-out RMS of baseline and final, and how far the
 //!    baseline parameters moved (`|shift| > 2` baseline standard errors = biased estimate).
 //!
@@ -43,6 +49,12 @@
 //!   effect does not whiten counts as few independent samples;
 //! * `LR = n_eff ln(S_M / S_e)` (the profiled Gaussian likelihood of
 //!   [`ehva_estimate::gaussian_loglik`] with that `n_eff`);
+//! * `S_M` is the lower of the current model's cost and that of the current model refitted
+//!   from `e`'s estimate with `e` switched off (one local fit, for refits that would pass the
+//!   level, taken when it lowers the current deviance by more than 0.5): a likelihood ratio
+//!   compares maxima, and a refit's fresh and Latin-hypercube starts can find a better basin
+//!   of the *current* model's parameters (the laps of a 4-way pressure gain), which must not
+//!   be credited to `e`; the held-out check then compares against that refitted model too;
 //! * `p = 0.5 P(chi2_{k-1} > LR) + 0.5 P(chi2_k > LR)` (chi-bar-square: the primary null is on
 //!   a bound; `P(chi2_k > LR)` for `stribeck_friction`, whose null `F_s = F_t` is interior);
 //! * `dAIC = -LR + 2k`, `dBIC = -LR + k ln(n_eff)`;
@@ -72,7 +84,9 @@
 //! screened.
 
 pub mod analysis;
+mod backward;
 pub mod context;
+pub mod detect;
 pub mod report;
 pub mod screen;
 pub mod separate;
@@ -88,7 +102,9 @@ use ehva_estimate::runmodel::{self, Model, ModelError};
 use ehva_estimate::{FitError, FitResult, MultiStartOptions, ParamSet};
 use ehva_sim::{Effect, EffectSet, ServovalveModel};
 
-pub use report::{Ambiguity, Candidate, Diagnosis, Gain, ModelReport, ParamShift, Step};
+pub use report::{
+    Ambiguity, BackwardTest, Candidate, Diagnosis, Gain, ModelReport, ParamShift, Step,
+};
 
 use context::{n_eff, Context, Fitted, HeldOut, Layout};
 use screen::{extend_set, free_effect_params, null_on_bound, screen, Linearization, Screening};
@@ -105,6 +121,12 @@ const LINEAR_MARGIN: f64 = 1e6;
 /// A refit also starts from the baseline's start values unless the refits from the current
 /// estimate already bring the weighted RMS down to this (the noise level, within 5 %).
 const FRESH_START_ABOVE: f64 = 1.05;
+
+/// A refit's null projection ([`Selector::null_projection`]) replaces the current model as the
+/// reference of its tests when it lowers the current model's deviance by more than this (half
+/// a unit, a small fraction of any critical value at the step's level): below it the two are
+/// the same optimum to the solver's tolerance.
+const NULL_BASIN_DEVIANCE: f64 = 0.5;
 
 /// Errors of a diagnosis.
 #[derive(Debug, thiserror::Error)]
@@ -260,6 +282,10 @@ struct Refit {
     /// Parameters the effect adds (with nuisances).
     k: usize,
     fitted: Fitted,
+    /// The current model refitted from this refit's estimate with the effect switched off,
+    /// when that fits better than the current model: the null of this refit's LRT and
+    /// held-out check ([`Selector::null_projection`]).
+    reference: Option<Fitted>,
     heldout_lr: Option<f64>,
     delta_aic: f64,
     heldout: Option<HeldOut>,
@@ -332,6 +358,8 @@ fn run(
             ds.meta.name
         )));
     }
+    // every run must carry what the model needs (named with its run and key) before any fit
+    runmodel::check_dataset(ds)?;
     let kind = ds.device.kind;
     let mut warnings = Vec::new();
 
@@ -443,6 +471,7 @@ fn run(
     let mut current_effects = EffectSet::NONE;
     let mut current_ho = base_ho.clone();
     let mut selected: Vec<Effect> = Vec::new();
+    let mut levels: Vec<f64> = Vec::new();
     let mut steps: Vec<Step> = Vec::new();
     let mut ambiguities: Vec<Ambiguity> = Vec::new();
     let mut last_rows: BTreeMap<String, Candidate> = BTreeMap::new();
@@ -658,6 +687,7 @@ fn run(
         }
         record_step(&mut steps, &mut last_rows, make_step(rows, decision));
         selected.push(win.effect);
+        levels.push(level);
         current_effects.insert(win.effect);
         // polish the new model with the full LM tolerances, so that the next step's
         // candidates are not credited with what is left of this step's convergence
@@ -668,12 +698,54 @@ fn run(
         current_ho = win.heldout;
     }
 
-    // 4. Final model, reports, gain.
+    // 4. Backward elimination.
+    let mut sm = backward::SelectedModel {
+        selected: selected.iter().copied().zip(levels).collect(),
+        effects: current_effects,
+        fitted: current,
+        heldout: current_ho,
+    };
+    let backward_tests = backward::eliminate(&ctx, &layout, opts, progress, &mut sm);
+    let dropped: Vec<String> = selected
+        .iter()
+        .filter(|e| !sm.effects.has(**e))
+        .map(|e| e.name().to_string())
+        .collect();
+    selected.retain(|e| sm.effects.has(*e));
+    let (current_effects, current) = (sm.effects, sm.fitted);
+    let mut current_ho = sm.heldout;
+    if !dropped.is_empty() && current_ho.is_none() && !current_effects.is_empty() {
+        current_ho = ctx.held_out(current_effects, &current.set);
+    }
+    for d in &dropped {
+        if let Some(r) = selected_rows.get_mut(d) {
+            r.selected = false;
+            r.note = "selected, then dropped by backward elimination".into();
+        }
+    }
+
+    // 5. Final model, reports, gain.
     progress("final fit and residual analysis");
     let final_fit = ctx
         .full_fit(&layout, current_effects, &current.set)
         .map_err(fit_err("final fit"))?;
     let final_set = set_from_fit(&current.set, &final_fit);
+    progress("detectability limits of the effects not selected");
+    let undetected: Vec<Effect> = candidates_all
+        .iter()
+        .copied()
+        .filter(|e| !current_effects.has(*e))
+        .collect();
+    let detectability = detectability(
+        &ctx,
+        &layout,
+        (current_effects, &final_set),
+        &undetected,
+        steps.last().map_or(opts.alpha, |s| s.level),
+        opts.min_gain,
+        &is_fixed,
+        rcond,
+    );
     let base_report = model_report(&ctx, &layout, EffectSet::NONE, &base_ctx_fit, &baseline.set);
     let final_report = model_report(&ctx, &layout, current_effects, &final_fit, &final_set);
     let final_ho = if current_effects.is_empty() {
@@ -722,10 +794,22 @@ fn run(
     let ambiguous: Vec<Vec<String>> = ambiguities.iter().map(|a| a.effects.clone()).collect();
     let base_wrms = (baseline.cost / layout.n.max(1) as f64).sqrt();
     let verdict = if names.is_empty() && ambiguous.is_empty() {
-        if base_wrms > 2.0 {
+        let v = if base_wrms > 2.0 {
             format!("no discrepancy found: no catalogue effect improves the baseline significantly (it still misses by {base_wrms:.1} x the noise, which none of the screened effects explains)")
         } else {
             "no discrepancy found: the baseline explains the data to the noise".to_string()
+        };
+        // A null verdict says what came close: significant in the training runs but not
+        // validated on held-out runs (the evidence a richer experiment would settle).
+        let near: Vec<String> = candidates
+            .values()
+            .filter(|r| r.significant && !r.selected)
+            .map(|r| format!("{} ({})", r.effect, r.note))
+            .collect();
+        if near.is_empty() {
+            v
+        } else {
+            format!("{v}; short of the rules: {}", near.join("; "))
         }
     } else {
         let mut v = if names.is_empty() {
@@ -733,6 +817,15 @@ fn run(
         } else {
             format!("found {}", names.join(", then "))
         };
+        if !dropped.is_empty() {
+            if !v.is_empty() {
+                v.push_str("; ");
+            }
+            v.push_str(&format!(
+                "dropped {} (no longer earns its place given the others: backward elimination)",
+                dropped.join(", ")
+            ));
+        }
         for a in &ambiguous {
             if !v.is_empty() {
                 v.push_str("; ");
@@ -740,6 +833,11 @@ fn run(
             v.push_str(&format!("ambiguous between {}", a.join(" and ")));
         }
         v
+    };
+    let detection_bound = if names.is_empty() && ambiguous.is_empty() {
+        detect::bound_clause(&detectability)
+    } else {
+        None
     };
     let mut decimation = BTreeMap::new();
     for (r, k) in ds.runs.iter().zip(&ctx.decimation) {
@@ -755,6 +853,10 @@ fn run(
         candidates,
         not_screened,
         steps,
+        backward: backward_tests,
+        dropped,
+        detection_bound,
+        detectability,
         baseline: base_report,
         final_model: final_report,
         gain,
@@ -900,7 +1002,15 @@ impl Selector<'_, '_> {
             Some(f) => {
                 let k = f.set.n_free() - m.current.set.n_free();
                 let ne = n_eff(self.layout, &f.r);
-                let lr = (ne * (m.current.cost / f.cost).ln()).max(0.0);
+                let lr_of = |s_m: f64| (ne * (s_m / f.cost).ln()).max(0.0);
+                let mut lr = lr_of(m.current.cost);
+                let mut reference = None;
+                if chibar_p(lr, k, null_on_bound(e)) < m.level {
+                    reference = self.null_projection(m, &f);
+                    if let Some(g) = &reference {
+                        lr = lr_of(g.cost);
+                    }
+                }
                 let p = chibar_p(lr, k, null_on_bound(e));
                 let daic = -lr + 2.0 * k as f64;
                 let dbic = -lr + k as f64 * ne.ln();
@@ -922,11 +1032,19 @@ impl Selector<'_, '_> {
                 } else {
                     "penalised by BIC".into()
                 };
+                if let Some(g) = &reference {
+                    row.note += &format!(
+                        " (against the current model refitted from this estimate with the effect off: weighted RMS {:.3} -> {:.3})",
+                        (m.current.cost / self.layout.n.max(1) as f64).sqrt(),
+                        (g.cost / self.layout.n.max(1) as f64).sqrt()
+                    );
+                }
                 if row.significant {
                     out_refit = Some(Refit {
                         effect: e,
                         k,
                         fitted: f,
+                        reference,
                         heldout_lr: None,
                         delta_aic: daic,
                         heldout: None,
@@ -937,21 +1055,53 @@ impl Selector<'_, '_> {
         }
         (row, out_refit)
     }
-    /// Leave-one-run-out check of a refit against the current model (computed once per step).
+    /// The current model refitted (one local fit) from the extended refit `f`'s estimate with
+    /// the effect switched off, when that lowers the current cost. A likelihood ratio compares
+    /// maxima: a refit's fresh and Latin-hypercube starts search further than the current
+    /// model's own fit did, and a basin they find for the current model's parameters (the
+    /// laps of a 4-way pressure gain) must not be credited to the effect, which can sit at its
+    /// null while the cost falls (experiments/DIAGNOSIS.md 6.3).
+    fn null_projection(&self, m: &StepModel, f: &Fitted) -> Option<Fitted> {
+        let th: Vec<f64> = m
+            .current
+            .set
+            .free_specs()
+            .map(|sp| f.set.get(&sp.key()).map_or(sp.value, |s| s.value))
+            .collect();
+        let set = m.current.set.with_free_values(&th);
+        let g = self.ctx.local_fit(self.layout, m.effects, &set).ok()?;
+        // another basin, not the same optimum to the solver's tolerance: the null deviance
+        // must fall by more than `NULL_BASIN_DEVIANCE`
+        let dev = n_eff(self.layout, &m.current.r) * (m.current.cost / g.cost).ln();
+        (dev > NULL_BASIN_DEVIANCE).then_some(g)
+    }
+
+    /// Leave-one-run-out check of a refit against the current model (computed once per step),
+    /// or against its own null reference ([`Selector::null_projection`]) when it has one.
     fn validate(&self, m: &StepModel, rf: &mut Refit, current_ho: &mut Option<HeldOut>) {
         if self.ctx.ds.runs.len() < 2 {
             return;
         }
-        if current_ho.is_none() {
-            *current_ho = self.ctx.held_out(m.effects, &m.current.set);
-        }
+        let own_ho;
+        let reference_ho = match &rf.reference {
+            Some(g) => {
+                own_ho = self.ctx.held_out(m.effects, &g.set);
+                &own_ho
+            }
+            None => {
+                if current_ho.is_none() {
+                    *current_ho = self.ctx.held_out(m.effects, &m.current.set);
+                }
+                &*current_ho
+            }
+        };
         (self.progress)(&format!("step {}: held-out check of {}", m.step, rf.effect));
         rf.heldout = self.ctx.held_out(m.effects.with(rf.effect), &rf.fitted.set);
-        rf.gain = match (&rf.heldout, &*current_ho) {
+        rf.gain = match (&rf.heldout, reference_ho) {
             (Some(h), Some(c)) if c.ssr > 0.0 => Some(1.0 - (h.ssr / c.ssr).sqrt()),
             _ => None,
         };
-        rf.heldout_lr = match (&rf.heldout, &*current_ho) {
+        rf.heldout_lr = match (&rf.heldout, reference_ho) {
             (Some(h), Some(c)) if h.ssr > 0.0 => Some(h.n_eff * (c.ssr / h.ssr).ln()),
             _ => None,
         };
@@ -984,12 +1134,8 @@ impl Selector<'_, '_> {
         }
         let Some(bi) = pick.best else { return pick };
         let delta_r = |rf: &Refit| -> Vec<f64> {
-            rf.fitted
-                .r
-                .iter()
-                .zip(&m.current.r)
-                .map(|(a, b)| a - b)
-                .collect()
+            let r0 = rf.reference.as_ref().map_or(&m.current.r, |g| &g.r);
+            rf.fitted.r.iter().zip(r0).map(|(a, b)| a - b).collect()
         };
         let ho_rms = |rf: &Refit| {
             rf.heldout
@@ -1119,7 +1265,7 @@ fn classify_effects(
                 e.name().to_string(),
                 format!(
                     "{} effect; the dataset is a {kind} dataset",
-                    runmodel::foreign_domain(kind)
+                    runmodel::foreign_domain(e)
                 ),
             );
             continue;
@@ -1173,6 +1319,33 @@ fn with_nuisance(ctx: &Context, e: Effect, set: ParamSet) -> ParamSet {
         }
     }
     ParamSet::new(specs).unwrap_or(set)
+}
+
+/// [`detect::limits`] at the final model: its residuals, cost and effective sample size.
+#[allow(clippy::too_many_arguments)]
+fn detectability(
+    ctx: &Context,
+    layout: &Layout,
+    (effects, set): (EffectSet, &ParamSet),
+    undetected: &[Effect],
+    level: f64,
+    min_gain: f64,
+    is_fixed: &dyn Fn(&str) -> bool,
+    rcond: f64,
+) -> Vec<detect::Detectability> {
+    let Ok(r) = ctx.residuals(layout, effects, set, &set.free_values()) else {
+        return Vec::new();
+    };
+    let footing = detect::Footing {
+        cost: r.iter().map(|x| x * x).sum(),
+        n_eff: n_eff(layout, &r),
+        level,
+        min_gain,
+        runs: ctx.ds.runs.len(),
+    };
+    detect::limits(
+        ctx, layout, effects, set, &r, &footing, undetected, is_fixed, rcond,
+    )
 }
 
 fn ctx_clone<'a>(c: &Context<'a>) -> Context<'a> {
@@ -1319,6 +1492,25 @@ mod tests {
         assert_eq!(d.steps.len(), 1);
         assert_eq!(d.final_model.parameters, d.baseline.parameters);
         assert!(d.gain.train_weighted_rms_final < 1.2);
+        // "no discrepancy found" carries a bound for every screened effect
+        assert!(d.backward.is_empty() && d.dropped.is_empty());
+        let bound = d.detection_bound.as_deref().unwrap_or_default();
+        assert!(bound.contains("hysteresis at h >="), "{bound}");
+        assert!(d.summary().contains("bound: with 80 % power"));
+        for (name, c) in &d.candidates {
+            if c.screening.n_sensitive == 0 {
+                continue;
+            }
+            let lim = d.detectability.iter().find(|x| &x.effect == name);
+            assert!(lim.is_some(), "{name} has no detectability limit");
+        }
+        // the hysteresis hidden at 4e-4 A in the next test is well above this design's limit
+        let h = d
+            .detectability
+            .iter()
+            .find(|x| x.effect == "hysteresis")
+            .unwrap();
+        assert!(h.limit.is_some_and(|v| v < 2e-4), "{h:?}");
     }
 
     #[test]
@@ -1340,6 +1532,53 @@ mod tests {
         assert!(md.contains("## Step 1") && md.contains("hysteresis"));
         let s = d.summary();
         assert!(s.contains("verdict: found hysteresis"), "{s}");
+    }
+
+    /// Backward elimination drops an effect that forward selection would carry only by
+    /// order: hysteresis hidden alone, the model handed to it holds hysteresis and a
+    /// redundant supply-line loss (fitted, at whatever the data let it take).
+    #[test]
+    fn backward_elimination_drops_a_redundant_effect_and_keeps_the_real_one() {
+        let ds = flow(5, "hysteresis", |p| p.h = 4e-4);
+        let p = device_params(&ds, &Params::default()).unwrap();
+        let (dfo, model) = DataFitOptions::for_dataset(&ds, &Model::new(p, EffectSet::NONE));
+        let ctx = Context::new(
+            &ds,
+            model.clone(),
+            dfo.fit.lm.clone(),
+            dfo.fit.clone(),
+            1e-6,
+            2500,
+        )
+        .unwrap();
+        let all: Vec<usize> = (0..ds.runs.len()).collect();
+        let layout = ctx.layout(&all).unwrap();
+        let free0 = free_symbols(&ds, None, EffectSet::NONE, &BTreeSet::new()).unwrap();
+        let set0 = param_set(&model, &ds, &free0, &[], &all, &BTreeMap::new()).unwrap();
+        let set = extend_set(&set0, &["h", "R_q"], &[3e-4, 1e10]).unwrap();
+        let effects = EffectSet::parse_list("hysteresis,supply_line_loss").unwrap();
+        let fitted = ctx.local_fit_with(&layout, effects, &set, &ctx.lm).unwrap();
+        let mut m = backward::SelectedModel {
+            selected: vec![(Effect::Hysteresis, 0.002), (Effect::SupplyLineLoss, 0.002)],
+            effects,
+            heldout: ctx.held_out(effects, &fitted.set),
+            fitted,
+        };
+        let tests =
+            backward::eliminate(&ctx, &layout, &DiagnoseOptions::default(), &|_| {}, &mut m);
+        let sel: Vec<Effect> = m.selected.iter().map(|x| x.0).collect();
+        assert_eq!(sel, vec![Effect::Hysteresis], "{tests:#?}");
+        let drop = tests
+            .iter()
+            .find(|t| t.effect == "supply_line_loss")
+            .unwrap();
+        assert!(!drop.kept && drop.note.starts_with("dropped"), "{drop:?}");
+        assert_eq!(drop.against, vec!["hysteresis"]);
+        // the real effect was tested against the others and again alone, and kept
+        let keep: Vec<_> = tests.iter().filter(|t| t.effect == "hysteresis").collect();
+        assert!(keep.iter().all(|t| t.kept && t.significant), "{keep:#?}");
+        assert!(keep.iter().any(|t| t.against.is_empty()), "{keep:#?}");
+        assert!(m.fitted.set.get("R_q").is_none());
     }
 
     #[test]

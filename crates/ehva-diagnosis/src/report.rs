@@ -7,6 +7,7 @@ use std::fmt::Write as _;
 use serde::Serialize;
 
 use crate::analysis::RunAnalysis;
+pub use crate::detect::Detectability;
 use crate::screen::Screening;
 
 /// One candidate effect at one forward-selection step.
@@ -88,6 +89,32 @@ pub struct Step {
     pub level: f64,
     pub candidates: Vec<Candidate>,
     pub decision: String,
+}
+
+/// One backward-elimination test: a selected effect against the model holding all the other
+/// selected effects (`crate::backward`).
+#[derive(Debug, Clone, Serialize)]
+pub struct BackwardTest {
+    /// Elimination round (1-based; a new round after each drop).
+    pub round: usize,
+    pub effect: String,
+    /// The other selected effects: the reduced model it is tested against.
+    pub against: Vec<String>,
+    /// Parameters the effect adds to the reduced model.
+    pub k: usize,
+    /// `n_eff ln(S_reduced / S_full)`.
+    pub lr: Option<f64>,
+    pub lrt_p: Option<f64>,
+    /// The per-test level the effect was admitted at.
+    pub level: f64,
+    pub delta_aic: Option<f64>,
+    pub delta_bic: Option<f64>,
+    /// `1 - sqrt(H_full / H_reduced)`.
+    pub heldout_gain: Option<f64>,
+    pub heldout_lr: Option<f64>,
+    pub significant: bool,
+    pub kept: bool,
+    pub note: String,
 }
 
 /// Two or more effects the data cannot tell apart.
@@ -205,6 +232,19 @@ pub struct Diagnosis {
     /// Effects not screened, with why (domain, fixed, not applicable to these runs).
     pub not_screened: BTreeMap<String, String>,
     pub steps: Vec<Step>,
+    /// Backward elimination after forward selection (only with two or more selected).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub backward: Vec<BackwardTest>,
+    /// Effects forward selection added that backward elimination dropped.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub dropped: Vec<String>,
+    /// For every screened effect not in the final model: the smallest magnitude this dataset
+    /// would have revealed (`crate::detect`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub detectability: Vec<Detectability>,
+    /// With "no discrepancy found": the bound it carries (each effect's limit, one sentence).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detection_bound: Option<String>,
     pub baseline: ModelReport,
     #[serde(rename = "final")]
     pub final_model: ModelReport,
@@ -254,9 +294,22 @@ fn pct(v: Option<f64>) -> String {
 fn unit(ch: &str) -> (&'static str, f64) {
     match ch {
         "y_m" => ("um", 1e6),
-        "pA_Pa" | "pl_Pa" => ("bar", 1e-5),
+        "pA_Pa" | "pB_Pa" | "pl_Pa" => ("bar", 1e-5),
         "q_m3s" => ("L/min", 6e4),
         _ => ("SI", 1.0),
+    }
+}
+
+impl BackwardTest {
+    /// LRT p, dAIC, dBIC and held-out gain as text.
+    pub fn cells(&self) -> [String; 4] {
+        let f1 = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
+        [
+            self.lrt_p.map(format_p).unwrap_or_else(|| "-".into()),
+            f1(self.delta_aic),
+            f1(self.delta_bic),
+            pct(self.heldout_gain),
+        ]
     }
 }
 
@@ -286,6 +339,9 @@ impl Diagnosis {
         let mut s = String::new();
         let _ = writeln!(s, "diagnosis of {} ({})", self.dataset, self.kind);
         let _ = writeln!(s, "verdict: {}", self.verdict);
+        if let Some(b) = &self.detection_bound {
+            let _ = writeln!(s, "bound: {b}");
+        }
         if !self.known_effects.is_empty() {
             let _ = writeln!(
                 s,
@@ -357,6 +413,37 @@ impl Diagnosis {
             }
             let _ = writeln!(s, "  -> {}", st.decision);
         }
+        if !self.backward.is_empty() {
+            let _ = writeln!(s);
+            let _ = writeln!(
+                s,
+                "backward elimination: each selected effect against the model holding the others"
+            );
+            let _ = writeln!(
+                s,
+                "  {:<5} {:<20} {:>10} {:>10} {:>10} {:>9}  decision",
+                "round", "effect", "LRT p", "dAIC", "dBIC", "held-out"
+            );
+            for b in &self.backward {
+                let [p, a, bic, ho] = b.cells();
+                let _ = writeln!(
+                    s,
+                    "  {:<5} {:<20} {p:>10} {a:>10} {bic:>10} {ho:>9}  {}",
+                    b.round, b.effect, b.note
+                );
+            }
+        }
+        if !self.detectability.is_empty() {
+            let _ = writeln!(s);
+            let _ = writeln!(
+                s,
+                "detectability (effects not selected: the smallest magnitude this dataset reveals with {:.0} % power):",
+                100.0 * crate::detect::POWER
+            );
+            for d in &self.detectability {
+                let _ = writeln!(s, "  {:<20} {}", d.effect, d.limit_text());
+            }
+        }
         for a in &self.ambiguities {
             let _ = writeln!(s);
             let _ = writeln!(s, "ambiguous: {}", a.effects.join(" / "));
@@ -423,6 +510,9 @@ impl Diagnosis {
         let mut s = String::new();
         let _ = writeln!(s, "# Diagnosis of `{}` ({})\n", self.dataset, self.kind);
         let _ = writeln!(s, "**Verdict:** {}\n", self.verdict);
+        if let Some(b) = &self.detection_bound {
+            let _ = writeln!(s, "**Bound:** {b}\n");
+        }
         let _ = writeln!(
             s,
             "Selected: {}. Ambiguous: {}.\n",
@@ -514,6 +604,56 @@ impl Diagnosis {
                 );
             }
             let _ = writeln!(s, "\n{}", st.decision);
+        }
+        if !self.backward.is_empty() {
+            let _ = writeln!(s, "\n## Backward elimination\n");
+            let _ = writeln!(
+                s,
+                "Each selected effect against the model holding all the others, with the forward rules.\n"
+            );
+            let _ = writeln!(
+                s,
+                "| round | effect | against | LRT p | dAIC | dBIC | held-out gain | decision |"
+            );
+            let _ = writeln!(s, "|---:|---|---|---:|---:|---:|---:|---|");
+            for b in &self.backward {
+                let [p, a, bic, ho] = b.cells();
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {} | {p} | {a} | {bic} | {ho} | {} |",
+                    b.round,
+                    b.effect,
+                    if b.against.is_empty() {
+                        "baseline".to_string()
+                    } else {
+                        b.against.join(" + ")
+                    },
+                    b.note
+                );
+            }
+        }
+        if !self.detectability.is_empty() {
+            let _ = writeln!(s, "\n## Detectability of the effects not selected\n");
+            let _ = writeln!(
+                s,
+                "The smallest magnitude this dataset reveals with {:.0} % power under the forward rules (linearised at the final model, effective-sample-size corrected).\n",
+                100.0 * crate::detect::POWER
+            );
+            let _ = writeln!(
+                s,
+                "| effect | detectable from | non-centrality needed | at the range's end |"
+            );
+            let _ = writeln!(s, "|---|---|---:|---:|");
+            for d in &self.detectability {
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {:.1} | {:.1} |",
+                    d.effect,
+                    d.limit_text(),
+                    d.lambda_required,
+                    d.lambda_max
+                );
+            }
         }
         if !self.ambiguities.is_empty() {
             let _ = writeln!(s, "\n## Ambiguities and separating experiments\n");

@@ -30,8 +30,13 @@ pub enum FitError {
     InitialEval(EvalError),
     #[error("multi-start needs finite bounds (in the optimisation space); `{0}` has none")]
     UnboundedMultiStart(String),
-    #[error("all {0} multi-start runs failed to evaluate at their start point")]
-    AllStartsFailed(usize),
+    /// Every start failed; the first failure (start index, its error) names the cause.
+    #[error("all {n} multi-start runs failed to evaluate at their start point; start {first_start} failed with: {first}")]
+    AllStartsFailed {
+        n: usize,
+        first_start: usize,
+        first: EvalError,
+    },
     #[error("the Jacobian cannot be evaluated at the optimum: {0}")]
     JacobianAtOptimum(EvalError),
     #[error("invalid option: {0}")]

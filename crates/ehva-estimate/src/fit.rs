@@ -1,7 +1,7 @@
 //! The full identification pipeline: (multi-start) LM, uncertainty at the optimum, profiles,
 //! identifiability flags, and the serialisable [`FitResult`].
 
-use crate::error::FitError;
+use crate::error::{EvalError, FitError};
 use crate::fd::{self, FdOptions, FdScheme};
 use crate::lm::{self, LmOptions, LmOutcome};
 use crate::multistart::{self, MultiStartOptions, MultiStartSummary};
@@ -252,6 +252,21 @@ pub fn fit_with_progress(
     }
 }
 
+/// The error of a multi-start in which no start could be evaluated, carrying the first
+/// start's failure (its run, condition or parameter), not only the count.
+fn all_starts_failed(runs: &[Result<LmOutcome, EvalError>]) -> FitError {
+    let (first_start, first) = runs
+        .iter()
+        .enumerate()
+        .find_map(|(i, r)| r.as_ref().err().map(|e| (i, e.clone())))
+        .unwrap_or((0, EvalError::Failed("no start point".into())));
+    FitError::AllStartsFailed {
+        n: runs.len(),
+        first_start,
+        first,
+    }
+}
+
 fn check_options(o: &FitOptions) -> Result<(), FitError> {
     let bad = |s: &str| Err(FitError::InvalidOption(s.to_string()));
     if o.threads == Some(0) {
@@ -354,7 +369,7 @@ fn fit_inner(
             _ => Some((i, c)),
         })
         .map(|(i, _)| i)
-        .ok_or(FitError::AllStartsFailed(runs.len()))?;
+        .ok_or_else(|| all_starts_failed(&runs))?;
     let opt = runs[best].as_ref().expect("best run is Ok").clone();
     let z = opt.z.clone();
 

@@ -562,6 +562,28 @@ fn failed_evaluations_reject_steps_and_fail_at_the_start() {
         fit(&Nan, &p1, &FitOptions::default()),
         Err(FitError::InitialEval(EvalError::NonFinite { index: 0 }))
     ));
+    // a multi-start in which no start evaluates names the first start's failure, not only
+    // the count
+    let ms = FitOptions {
+        multistart: Some(MultiStartOptions {
+            n_starts: 3,
+            ..MultiStartOptions::default()
+        }),
+        ..FitOptions::default()
+    };
+    let e = fit(&Nan, &p1, &ms).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            FitError::AllStartsFailed {
+                n: 4,
+                first_start: 0,
+                first: EvalError::NonFinite { index: 0 }
+            }
+        ),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("residual 0 is not finite"), "{e}");
 }
 
 #[test]

@@ -14,6 +14,16 @@ use ehva_sim::drive::{LiftOutput, LiftRun, SimOptions};
 use ehva_sim::statics::{self, StaticOutput, StaticRun, StaticTest, ValveKind};
 use ehva_sim::{Effect, EffectSet, Input, Params, ServovalveModel, SimError};
 
+mod conditions;
+pub use conditions::{check_dataset, check_run};
+
+// The device seam: one run model per device (or test family) beyond the single-acting drive
+// and the static stands; each file owns its device's predictions.
+mod double;
+mod dynamic;
+pub use dynamic::effect_acts as dynamic_effect_acts;
+mod er;
+
 /// Everything that defines a model apart from the data: parameters, switched-on effects, the
 /// servovalve level and the integrator settings.
 #[derive(Debug, Clone)]
@@ -122,6 +132,20 @@ pub fn run_params(p: &Params, run: &Run) -> Result<Params, ModelError> {
 pub enum Prediction {
     Lift(LiftOutput),
     Static(StaticOutput),
+    /// Any other device or test: named channels at the run's rows, so that fitting and
+    /// diagnosis compare them without knowing the device.
+    Traces(Traces),
+}
+
+/// The generic prediction of the device seam: what a device's run model returns when neither
+/// [`LiftOutput`] nor [`StaticOutput`] fits.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Traces {
+    /// Simulated values at the run's rows, keyed by DATA.md column name (`q_m3s`,
+    /// `amplitude_dB`, `phase_deg`, `pd_Pa`, ...).
+    pub channels: BTreeMap<String, Vec<f64>>,
+    /// Scalar results of the run (`f_3db_hz`, `step.q_m3s.max`, ...), for `metrics.json`.
+    pub metrics: BTreeMap<String, f64>,
 }
 
 impl Prediction {
@@ -132,6 +156,7 @@ impl Prediction {
             Prediction::Lift(o) => match name {
                 "y_m" => Some(&o.y_m),
                 "pA_Pa" => Some(&o.pa_pa),
+                "pB_Pa" if !o.pb_pa.is_empty() => Some(&o.pb_pa),
                 "x_m" => Some(&o.x_m),
                 "i_A" => Some(&o.i_a),
                 _ => None,
@@ -141,16 +166,24 @@ impl Prediction {
                 "pl_Pa" => o.pl_pa.as_deref(),
                 _ => None,
             },
+            Prediction::Traces(o) => o.channels.get(name).map(Vec::as_slice),
         }
     }
 }
 
-/// Channels the model predicts for a test, in the order they are written.
+/// Channels a model may predict for a test, in the order they are written: the union over the
+/// device kinds that perform the test (a device that does not predict one returns `None` for
+/// it from [`Prediction::channel`], e.g. `pB_Pa` of the single-acting drive).
 pub fn model_channels(test: TestKind) -> &'static [&'static str] {
     match test {
-        TestKind::LiftTrace => &["y_m", "pA_Pa", "x_m", "i_A"],
+        TestKind::LiftTrace => &["y_m", "pA_Pa", "pB_Pa", "x_m", "i_A"],
         TestKind::BlockedLoadPressure => &["pl_Pa"],
-        _ => &["q_m3s"],
+        TestKind::StepResponse => &["q_m3s", "x_m", "pd_Pa", "p1L_Pa", "p1D_Pa"],
+        TestKind::FrequencyResponse => &["amplitude_dB", "phase_deg"],
+        TestKind::NoLoadFlow | TestKind::InternalLeakage | TestKind::PressureFlow => &["q_m3s"],
+        // ER servovalve (MODEL.md 6, runmodel/er.rs)
+        TestKind::ErPressureDrop => &["dp_Pa"],
+        TestKind::FlowVsControlPressure | TestKind::FlowVsField => &["q_m3s"],
     }
 }
 
@@ -172,20 +205,35 @@ pub fn fitted_channels(run: &Run) -> Vec<&'static str> {
 
 /// Whether effect `e` can act on a dataset of device kind `kind` (MODEL.md 4): the dynamic
 /// table on valve drives (lift traces), the static table on servovalve stands.
+/// This is the one rule; every command asks it.
 pub fn effect_applies(e: Effect, kind: DeviceKind) -> bool {
-    if kind == DeviceKind::ValveDrive {
-        e.domain().dynamic()
-    } else {
-        e.domain().static_()
+    match kind {
+        DeviceKind::ValveDrive => e.domain().dynamic(),
+        // MODEL.md 3.4: the dynamic table except seat_compliance (not defined for this drive)
+        DeviceKind::ValveDriveDouble => e.domain().dynamic() && e != Effect::SeatCompliance,
+        // er_yield_stress is static but belongs to the ER valve (MODEL.md 6.4) alone
+        DeviceKind::ServovalveThreeWay => e.domain().static_() && e != Effect::ErYieldStress,
+        // MODEL.md 1.4.2: the servovalve-dynamics effects act on its dynamic tests
+        DeviceKind::ServovalveFourWay => {
+            (e.domain().static_() && e != Effect::ErYieldStress)
+                || e.domain() == ehva_sim::Domain::Servo
+        }
+        DeviceKind::ServovalveEr => er::effect_applies(e),
     }
 }
 
-/// The other table's name, for messages about an effect that does not apply to `kind`.
-pub fn foreign_domain(kind: DeviceKind) -> &'static str {
-    if kind == DeviceKind::ValveDrive {
-        "static"
-    } else {
-        "dynamic"
+/// The table effect `e` belongs to, for messages about an effect that does not apply to a
+/// dataset (for the effects of MODEL.md 4 on the other kind of device, its other table).
+pub fn foreign_domain(e: Effect) -> &'static str {
+    use ehva_sim::Domain;
+    if er::effect_applies(e) {
+        return "ER-valve (MODEL.md 6)";
+    }
+    match e.domain() {
+        Domain::Dynamic => "dynamic",
+        Domain::Static => "static",
+        Domain::Servo => "servovalve-dynamics (MODEL.md 1.4.2)",
+        Domain::Both => "valve-drive and servovalve",
     }
 }
 
@@ -193,7 +241,7 @@ fn valve_kind(kind: DeviceKind) -> Option<ValveKind> {
     match kind {
         DeviceKind::ServovalveThreeWay => Some(ValveKind::ThreeWay),
         DeviceKind::ServovalveFourWay => Some(ValveKind::FourWay),
-        DeviceKind::ValveDrive => None,
+        DeviceKind::ValveDrive | DeviceKind::ValveDriveDouble | DeviceKind::ServovalveEr => None,
     }
 }
 
@@ -207,7 +255,12 @@ const MIN_REST_SAMPLES: usize = 3;
 /// bench-lift run, held by the sealed chamber until the valve opens); the rest mean has a
 /// fraction of it.
 pub fn initial_chamber_pressure(run: &Run) -> Option<(f64, usize)> {
-    let pa = run.table.get("pA_Pa")?;
+    initial_rest_mean(run, "pA_Pa")
+}
+
+/// [`initial_chamber_pressure`] of any pressure column (`pB_Pa` of the double-acting drive).
+pub fn initial_rest_mean(run: &Run, column: &str) -> Option<(f64, usize)> {
+    let pa = run.table.get(column)?;
     let rest = match run.input() {
         Some((_, u)) if !u.is_empty() => {
             let u0 = u[0];
@@ -260,6 +313,23 @@ pub fn predict_from(
         run: run.id.clone(),
         source,
     };
+    // What the run must carry is decided in one place (conditions.rs), also used by
+    // `validate`, `fit` and `diagnose` before they start.
+    check_run(kind, run)?;
+    match (kind, run.test) {
+        (DeviceKind::ValveDriveDouble, _) => return double::predict(model, p, run, pa0_pa),
+        (DeviceKind::ServovalveEr, _) => return er::predict(model, p, run),
+        (_, TestKind::StepResponse | TestKind::FrequencyResponse) => {
+            return dynamic::predict(model, p, kind, run)
+        }
+        // MODEL.md 1.4: the flapper-nozzle valve's static stands at its rest state
+        _ if model.servovalve == ServovalveModel::FlapperNozzle
+            && run.test != TestKind::LiftTrace =>
+        {
+            return dynamic::predict(model, p, kind, run)
+        }
+        _ => {}
+    }
     // DATA.md requires the supply for every test but pressure_flow; there the physics still
     // needs it (the absolute pressure level of leaking edges), so it is required here too.
     let supply = run
@@ -267,37 +337,13 @@ pub fn predict_from(
         .ok_or_else(|| bad("the model needs `supply_pressure_Pa` for this run".into()))?;
     let tank = run.tank_pressure_pa().unwrap_or(0.0);
     if run.test == TestKind::LiftTrace {
-        let t_s = run
-            .t_s()
-            .ok_or_else(|| bad("a lift trace needs a `t_s` column".into()))?;
-        let (ik, u) = run
-            .input()
-            .ok_or_else(|| bad("no input column (`u_V` or `i_A`)".into()))?;
-        let input = match ik {
-            InputKind::Voltage => Input::Voltage(u),
-            InputKind::Current => Input::Current(u),
-        };
+        let li = LiftInputs::new(run, supply, tank)?;
         // MODEL.md 3.2 initial state: p_A from the run's samples at rest where it has them.
         let pa0 = pa0_pa
             .or_else(|| initial_chamber_pressure(run).map(|(v, _)| v))
             .unwrap_or(0.0);
-        let pcyl: Option<Vec<f64>> = run.table.get("pcyl_Pa").map(|v| {
-            v.iter()
-                .map(|x| if x.is_finite() { *x } else { 0.0 })
-                .collect()
-        });
-        let lr = LiftRun {
-            t_s,
-            input,
-            supply_pressure_pa: supply,
-            tank_pressure_pa: tank,
-            spring_preload_n: run.spring_preload_n(),
-            pcyl_pa: pcyl.as_deref(),
-            pa0_pa: pa0,
-        };
-        let mut opts = model.sim;
-        opts.servovalve = model.servovalve;
-        let out = ehva_sim::drive::simulate_lift(p, model.effects, &lr, &opts).map_err(sim_err)?;
+        let out = ehva_sim::drive::simulate_lift(p, model.effects, &li.run(pa0), &li.opts(model))
+            .map_err(sim_err)?;
         return Ok(Prediction::Lift(out));
     }
     let valve =
@@ -316,7 +362,13 @@ pub fn predict_from(
         TestKind::BlockedLoadPressure => StaticTest::BlockedLoadPressure,
         TestKind::InternalLeakage => StaticTest::InternalLeakage,
         TestKind::PressureFlow => StaticTest::PressureFlow,
-        TestKind::LiftTrace => unreachable!("handled above"),
+        // dispatched above, or refused by the reader (`DeviceKind::supports`)
+        other => {
+            return Err(bad(format!(
+                "test `{other}` cannot be run on a {kind} (supported: {})",
+                kind.supported_tests()
+            )))
+        }
     };
     let fixed;
     let input = if run.test == TestKind::PressureFlow {
@@ -346,8 +398,76 @@ pub fn predict_from(
         dp_pa: run.table.get("dp_Pa"),
         t_s: run.t_s(),
     };
-    let out = statics::simulate_static(p, model.servovalve, model.effects, &sr).map_err(sim_err)?;
+    // the servovalve-dynamics effects (MODEL.md 1.4.2) are at their nulls on a static stand
+    let mut effects = model.effects;
+    effects.remove(Effect::SpoolFriction);
+    effects.remove(Effect::FlapperNullBias);
+    let out = statics::simulate_static(p, model.servovalve, effects, &sr).map_err(sim_err)?;
     Ok(Prediction::Static(out))
+}
+
+/// The columns and conditions that drive a lift trace (MODEL.md 3), shared by the single- and
+/// the double-acting drive: times, input, supply, tank, spring preload and the cylinder
+/// pressure (gaps read as 0).
+pub(crate) struct LiftInputs<'a> {
+    pub t_s: &'a [f64],
+    pub input: Input<'a>,
+    pub supply_pa: f64,
+    tank_pa: f64,
+    spring_preload_n: Option<f64>,
+    pcyl: Option<Vec<f64>>,
+}
+
+impl<'a> LiftInputs<'a> {
+    pub fn new(run: &'a Run, supply_pa: f64, tank_pa: f64) -> Result<Self, ModelError> {
+        let bad = |message: String| ModelError::Run {
+            run: run.id.clone(),
+            message,
+        };
+        let t_s = run
+            .t_s()
+            .ok_or_else(|| bad("a lift trace needs a `t_s` column".into()))?;
+        let (ik, u) = run
+            .input()
+            .ok_or_else(|| bad("no input column (`u_V` or `i_A`)".into()))?;
+        let input = match ik {
+            InputKind::Voltage => Input::Voltage(u),
+            InputKind::Current => Input::Current(u),
+        };
+        let pcyl: Option<Vec<f64>> = run.table.get("pcyl_Pa").map(|v| {
+            v.iter()
+                .map(|x| if x.is_finite() { *x } else { 0.0 })
+                .collect()
+        });
+        Ok(LiftInputs {
+            t_s,
+            input,
+            supply_pa,
+            tank_pa,
+            spring_preload_n: run.spring_preload_n(),
+            pcyl,
+        })
+    }
+
+    /// The simulator's run with initial chamber pressure `pa0_pa`.
+    pub fn run(&self, pa0_pa: f64) -> LiftRun<'_> {
+        LiftRun {
+            t_s: self.t_s,
+            input: self.input,
+            supply_pressure_pa: self.supply_pa,
+            tank_pressure_pa: self.tank_pa,
+            spring_preload_n: self.spring_preload_n,
+            pcyl_pa: self.pcyl.as_deref(),
+            pa0_pa,
+        }
+    }
+
+    /// The model's integrator settings with its servovalve level.
+    pub fn opts(&self, model: &Model) -> SimOptions {
+        let mut opts = model.sim;
+        opts.servovalve = model.servovalve;
+        opts
+    }
 }
 
 /// Simulates every run of `ds` in parallel, in run order. `model.params` are the resolved

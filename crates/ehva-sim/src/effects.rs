@@ -16,6 +16,8 @@ pub enum Domain {
     Static,
     /// Both tables list it.
     Both,
+    /// Servovalve dynamics only (MODEL.md 1.4.2: step and frequency responses of a servovalve).
+    Servo,
 }
 
 impl Domain {
@@ -67,6 +69,12 @@ pub enum Effect {
     SupplyLineLoss,
     Hysteresis,
     PilotFlow,
+    /// MODEL.md 6.4: the ER fluid's yield stress (static; `servovalve_er` only).
+    ErYieldStress,
+    /// MODEL.md 1.4.2: Coulomb friction of the main-stage spool (`F_ts`).
+    SpoolFriction,
+    /// MODEL.md 1.4.2: the flapper rests off centre between the nozzles (`x_fb`).
+    FlapperNullBias,
 }
 
 const fn p(
@@ -91,7 +99,7 @@ use Scale::{Linear, Log};
 
 impl Effect {
     /// Every effect, in catalogue order.
-    pub const ALL: [Effect; 14] = [
+    pub const ALL: [Effect; 17] = [
         Effect::SupplyDynamics,
         Effect::AirEntrainment,
         Effect::LaminarTransition,
@@ -106,6 +114,9 @@ impl Effect {
         Effect::SupplyLineLoss,
         Effect::Hysteresis,
         Effect::PilotFlow,
+        Effect::ErYieldStress,
+        Effect::SpoolFriction,
+        Effect::FlapperNullBias,
     ];
 
     /// The stable name.
@@ -125,6 +136,9 @@ impl Effect {
             Effect::SupplyLineLoss => "supply_line_loss",
             Effect::Hysteresis => "hysteresis",
             Effect::PilotFlow => "pilot_flow",
+            Effect::ErYieldStress => "er_yield_stress",
+            Effect::SpoolFriction => "spool_friction",
+            Effect::FlapperNullBias => "flapper_null_bias",
         }
     }
 
@@ -150,9 +164,12 @@ impl Effect {
             Effect::LaminarTransition | Effect::ClearanceLeakage | Effect::SensorLag => {
                 Domain::Both
             }
-            Effect::FlowForce | Effect::SupplyLineLoss | Effect::Hysteresis | Effect::PilotFlow => {
-                Domain::Static
-            }
+            Effect::FlowForce
+            | Effect::SupplyLineLoss
+            | Effect::Hysteresis
+            | Effect::PilotFlow
+            | Effect::ErYieldStress => Domain::Static,
+            Effect::SpoolFriction | Effect::FlapperNullBias => Domain::Servo,
             _ => Domain::Dynamic,
         }
     }
@@ -182,6 +199,15 @@ impl Effect {
             Effect::SupplyLineLoss => "quadratic pressure loss in the supply line",
             Effect::Hysteresis => "play (backlash) between the command current and the spool",
             Effect::PilotFlow => "constant pilot-stage flow added to the leakage",
+            Effect::ErYieldStress => {
+                "ER fluid yield stress: a drop plateau the Carreau law lacks (servovalve_er only)"
+            }
+            Effect::SpoolFriction => {
+                "Coulomb friction of the main-stage spool: creeping steps, gain loss at small sweeps"
+            }
+            Effect::FlapperNullBias => {
+                "the flapper rests off centre: flow at zero current, every final value offset"
+            }
         }
     }
 
@@ -239,6 +265,13 @@ impl Effect {
             Effect::SupplyLineLoss => const { &[p("R_q", Some(0.0), 1.0e9, 1.0e15, Log, true)] },
             Effect::Hysteresis => const { &[p("h", Some(0.0), 1.0e-6, 1.0e-2, Log, true)] },
             Effect::PilotFlow => const { &[p("G_p", Some(0.0), 1.0e-12, 1.0e-8, Log, true)] },
+            // MODEL.md 6.4 / docs/READINGS.md "er": tau_y = k_ty e^2, e in kV/mm
+            Effect::ErYieldStress => const { &[p("k_ty", Some(0.0), 1.0, 1.0e4, Log, true)] },
+            // MODEL.md 1.4.2 (Table 1: F_str = 0, x_fb not in the seed)
+            Effect::SpoolFriction => const { &[p("F_ts", Some(0.0), 1.0e-3, 20.0, Log, true)] },
+            Effect::FlapperNullBias => {
+                const { &[p("x_fb", Some(0.0), -2.0e-5, 2.0e-5, Linear, true)] }
+            }
         }
     }
 }

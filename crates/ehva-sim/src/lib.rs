@@ -9,6 +9,9 @@
 pub mod drive;
 pub mod edges;
 pub mod effects;
+pub mod er;
+pub mod flapper;
+pub mod freqresp;
 pub mod integrate;
 pub mod metrics;
 pub mod params;
@@ -47,6 +50,10 @@ pub enum ServovalveModel {
     Reduced,
     /// Armature and spool with mechanical feedback (MODEL.md 1.3, seed 000 eqs. 1 and 3).
     TwoStage,
+    /// Flapper-nozzle two-stage servovalve with pilot pressures (MODEL.md 1.4, seed 003):
+    /// dynamic servovalve tests only (`flapper`); `[device] pilot_model =
+    /// "flapper_nozzle_seed003"`.
+    FlapperNozzle,
 }
 
 /// The electrical input of a run, sampled at the run's rows (or time points).

@@ -142,6 +142,11 @@ params! {
     A: "m^2" = 7.854e-5;
     /// piston stroke to its stop
     y_pmax: "m" = 0.008;
+    // --- 3.4 double-acting drive (defaults: docs/READINGS.md, "drive/double")
+    /// annulus area of chamber B below the piston (double-acting drive; default 0.6 A)
+    A_B: "m^2" = 4.7124e-5;
+    /// dead volume of chamber B (double-acting drive; default = V0)
+    V0B: "m^3" = 9.999978585082317e-6;
     /// piston with rod
     m_p: "kg" = 0.03;
     /// valve assembly (valve + cap + locks + spring/3)
@@ -230,6 +235,99 @@ params! {
     h: "A" = 0.0;
     /// pilot-stage leakage conductance (pilot_flow)
     G_p: "m^3/(s Pa^0.5)" = 0.0;
+    // --- 6 ER pilot-stage servovalve (seed 002 Appendix 1; readings in docs/READINGS.md, "er").
+    // The main stage reuses `d_s`, `m_s`, `c_s`, `rho` (MODEL.md 6.3 names them so); an ER
+    // dataset's [device] table sets them (8 mm, 10.86 g, HLP 46 880 kg/m^3).
+    /// ER fluid viscosity at zero field (Carreau-Yasuda eta_0, MODEL.md 6.1)
+    eta_0: "Pa s" = 0.026;
+    /// ER field viscosity coefficient k_eta (eta rises as k_eta e^m_eta, e in kV/mm)
+    k_eta: "Pa s (kV/mm)^-m_eta" = 30.25;
+    /// ER field viscosity exponent m_eta
+    m_eta: "-" = 1.431;
+    /// ER Carreau time constant coefficient k_lam (lam = k_lam e^m_lam, e in kV/mm)
+    k_lam: "s (kV/mm)^-m_lam" = 0.034;
+    /// ER Carreau time constant field exponent m_lam
+    m_lam: "-" = 0.39;
+    /// ER Carreau-Yasuda power-law index n (n - 1 = -0.77)
+    n_cy: "-" = 0.23;
+    /// ER Carreau-Yasuda transition exponent a
+    a_cy: "-" = 0.45;
+    /// ER valve gap mean diameter (inner electrode 15.9 mm + gap height)
+    D_er: "m" = 0.0169;
+    /// ER valve gap height
+    h_er: "m" = 1.0e-3;
+    /// ER valve gap length
+    l_er: "m" = 0.082;
+    /// ER half-bridge hydraulic resistance (one gap at zero field)
+    R_h: "Pa s/m^3" = 0.475e9;
+    /// ER half-bridge hydraulic capacity
+    C_h: "m^3/Pa" = 8.37e-14;
+    /// ER half-bridge hydraulic inertance
+    L_h: "Pa s^2/m^3" = 45.3e4;
+    /// ER fluid bulk modulus (reference; C_h is the model input)
+    E_er: "Pa" = 0.3e9;
+    /// ER fluid density (reference; L_h is the model input)
+    rho_er: "kg/m^3" = 1030.0;
+    /// ER fluid impedance numerator time constant T_1 (G_C denominator)
+    T_1: "s" = 0.399e-3;
+    /// ER fluid impedance denominator time constant T_2
+    T_2: "s" = 0.179e-3;
+    /// ER fluid impedance denominator time constant T_3
+    T_3: "s" = 0.777e-3;
+    /// ER main stage: rate of one of the two centring springs
+    k_sp: "N/m" = 62.5e3;
+    /// ER main stage: flow-force stiffness per pascal of supply (159 N/(m bar))
+    k_ff_er: "N/(m Pa)" = 1.59e-3;
+    /// ER main stage: orifice discharge coefficient
+    c_q_er: "-" = 0.66;
+    /// ER main stage: ported width of one metering edge (free; fitted to 18 L/min at 180 bar)
+    w_er: "m" = 3.4e-3;
+    /// ER main stage: lap of every metering edge (positive = overlap; free)
+    x_lap: "m" = 0.0;
+    /// ER main stage: effective diaphragm area the control pressures act on (reading: A_s)
+    A_d: "m^2" = 5.026_548_245_743_669e-5;
+    /// ER yield stress per (kV/mm)^2 (er_yield_stress; 0 = the Carreau law alone)
+    k_ty: "Pa/(kV/mm)^2" = 0.0;
+    // --- 1.4 flapper-nozzle servovalve (seed 003 Table 1; J, c_phi, k_i, k_s, m_s, c_s, F_ts,
+    // d_s, E, rho are shared with 1.3 and keep their defaults: a dataset's [device] sets them)
+    /// flexure-tube stiffness minus magnetic stiffness of the torque motor (flapper, 1.4)
+    k_a: "N m/rad" = 0.0;
+    /// flapper length, pivot to nozzle axis (flapper, 1.4)
+    r_f: "m" = 0.019;
+    /// feedback-spring length below the nozzle axis (flapper, 1.4)
+    b_f: "m" = 0.0127;
+    /// nozzle diameter (flapper, 1.4)
+    d_n: "m" = 2.5e-3;
+    /// fixed inlet orifice diameter (flapper, 1.4)
+    d_o: "m" = 0.71e-3;
+    /// null flapper-nozzle gap (flapper, 1.4)
+    x_f0: "m" = 76.2e-6;
+    /// pilot discharge coefficient, orifice and nozzle (flapper, 1.4)
+    c_dn: "-" = 0.6;
+    /// both spool end chambers with channels (flapper, 1.4)
+    V_c: "m^3" = 6.44e-6;
+    /// end-to-end spool leakage coefficient (flapper, 1.4)
+    k_lp: "m^3/(s Pa)" = 6.56e-12;
+    /// main-stage discharge coefficient (flapper, 1.4)
+    c_dm: "-" = 0.67;
+    /// main-stage port width (flapper, 1.4)
+    w: "m" = 0.0406;
+    /// main-stage jet angle (flapper, 1.4; 69 deg)
+    alpha_j: "rad" = 1.2043;
+    /// damping length P-A (flapper, 1.4)
+    l_d1: "m" = 0.05;
+    /// damping length B-T (flapper, 1.4)
+    l_d2: "m" = 0.05;
+    /// metering orifices counted in the steady flow force (flapper, 1.4)
+    n_ff: "-" = 1.0;
+    /// flapper rest offset toward the left nozzle (flapper_null_bias)
+    x_fb: "m" = 0.0;
+    /// supply pressure of a dynamic servovalve run that takes it from the parameters (run key
+    /// `supply_pressure_from = "p_S"`: conditions read off a figure and fitted, seed 003)
+    p_S: "Pa" = 2.0e6;
+    /// step current of a dynamic servovalve run whose `i_A` column is the step's shape
+    /// (run key `input_scale_from = "i_step"`: i = i_step i_A)
+    i_step: "A" = 0.01;
 }
 
 impl Params {

@@ -45,6 +45,9 @@ pub fn steady_spool(p: &Params, model: ServovalveModel, i_a: f64, dp_v_pa: f64, 
             let den = k_a * (p.k_s + k_ff(p) * dp_v_pa.max(0.0)) + g * p.k_s * p.l_s;
             g * p.k_i * di / den
         }
+        // MODEL.md 1.4 in the limit of infinite pilot gain (flapper centred, no jet torque):
+        // `k_i i = k_s l_fb x`. The exact rest state needs the pressures: `flapper::Flapper::rest`.
+        ServovalveModel::FlapperNozzle => p.k_i * i_a / (p.k_s * (p.r_f + p.b_f)),
     }
 }
 

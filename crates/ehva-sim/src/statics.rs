@@ -432,6 +432,13 @@ fn validate_params(
                 });
             }
         }
+        ServovalveModel::FlapperNozzle => {
+            return Err(SimError::InvalidInput(
+                "the static stands of the flapper-nozzle servovalve (MODEL.md 1.4) are \
+                 evaluated at its rest state (ehva_sim::flapper), not here"
+                    .to_string(),
+            ))
+        }
     }
     if let Input::Voltage(_) = run.input {
         if !(p.R.is_finite() && p.R > 0.0) {
@@ -1544,7 +1551,8 @@ mod tests {
         );
         for e in Effect::ALL {
             let res = simulate_static(&p, ServovalveModel::Reduced, EffectSet::NONE.with(e), &r);
-            if e.domain() == Domain::Dynamic {
+            // the servovalve-dynamics effects of MODEL.md 1.4.2 are not static either
+            if matches!(e.domain(), Domain::Dynamic | Domain::Servo) {
                 assert!(
                     matches!(res, Err(SimError::EffectNotApplicable { ref effect, .. }) if effect == e.name()),
                     "{e}"

@@ -349,7 +349,7 @@ fn run_simulate(
                     .ok_or_else(|| anyhow!("run `{}`: no input", run.id))?;
                 metrics.push(Some(LiftMetrics::from_output(out, input, speed)?));
             }
-            Prediction::Static(_) => metrics.push(None),
+            Prediction::Static(_) | Prediction::Traces(_) => metrics.push(None),
         }
         let mut chans = BTreeMap::new();
         for ch in runmodel::fitted_channels(run) {

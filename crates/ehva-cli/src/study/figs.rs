@@ -30,6 +30,10 @@ pub fn channel_axes(ch: &str) -> (Axis, Axis) {
             Axis::new("chamber pressure p_A", Unit::mpa()),
             Axis::new("pressure residual", Unit::bar()),
         ),
+        "pB_Pa" => (
+            Axis::new("chamber pressure p_B", Unit::mpa()),
+            Axis::new("pressure residual", Unit::bar()),
+        ),
         "pl_Pa" => (
             Axis::new("load pressure p_L", Unit::mpa()),
             Axis::new("load pressure residual", Unit::bar()),
@@ -57,7 +61,7 @@ pub fn channel_axes(ch: &str) -> (Axis, Axis) {
 pub fn channel_unit(ch: &str) -> (&'static str, f64) {
     match ch {
         "y_m" => ("µm", 1e6),
-        "pA_Pa" | "pl_Pa" => ("bar", 1e-5),
+        "pA_Pa" | "pB_Pa" | "pl_Pa" => ("bar", 1e-5),
         "q_m3s" => ("L/min", 6e4),
         "x_m" => ("µm", 1e6),
         "i_A" => ("mA", 1e3),
@@ -384,17 +388,35 @@ pub fn lift_kinematics(v: &View, runs: &[usize], title: &str) -> Result<String> 
     })?)
 }
 
-/// Chamber pressure against time per lift run: measured (wide grey) and model.
+/// Chamber pressure against time per lift run: measured (wide grey) and model; with the
+/// double-acting drive's `p_B` (MODEL.md 3.4) as a second model colour where it exists.
 pub fn chamber_pressure(v: &View, runs: &[usize], title: &str) -> Result<String> {
     let mut panels = Vec::new();
+    let has_pb = runs
+        .iter()
+        .any(|&i| v.preds[i].and_then(|p| p.channel("pB_Pa")).is_some());
     for &i in runs {
         let run = &v.ds.runs[i];
         let Some(t) = run.t_s() else { continue };
-        let mut p = Panel::new(
-            v.title(run),
-            Axis::time_ms(),
-            Axis::new("chamber pressure p_A", Unit::mpa()),
-        );
+        let label = if has_pb {
+            "chamber pressures p_A, p_B"
+        } else {
+            "chamber pressure p_A"
+        };
+        let mut p = Panel::new(v.title(run), Axis::time_ms(), Axis::new(label, Unit::mpa()));
+        if let Some(y) = run.table.get("pB_Pa") {
+            p.series.push(
+                Series::line("experiment p_B", t.to_vec(), y.to_vec())
+                    .with_color(Color::MEASURED_TRACE)
+                    .with_stroke(4),
+            );
+        }
+        if let Some(m) = v.preds[i].and_then(|p| p.channel("pB_Pa")) {
+            p.series.push(
+                Series::line("simulation p_B", t.to_vec(), m.to_vec())
+                    .with_color(Color::Palette(1)),
+            );
+        }
         if let Some(y) = run.table.get("pA_Pa") {
             p.series.push(
                 Series::line("experiment", t.to_vec(), y.to_vec())
@@ -411,10 +433,18 @@ pub fn chamber_pressure(v: &View, runs: &[usize], title: &str) -> Result<String>
         panels.push(p);
     }
     let cols = panels.len().clamp(1, 2);
-    let legend = vec![
+    let mut legend = vec![
         LegendEntry::new("experiment", Color::MEASURED_TRACE, rep::Glyph::Line),
         LegendEntry::new("simulation", Color::Palette(0), rep::Glyph::Line),
     ];
+    if has_pb {
+        legend[1] = LegendEntry::new("simulation p_A", Color::Palette(0), rep::Glyph::Line);
+        legend.push(LegendEntry::new(
+            "simulation p_B",
+            Color::Palette(1),
+            rep::Glyph::Line,
+        ));
+    }
     let mut f = Figure::new(title, panels, cols).with_legend(legend, Vec::new());
     f.panel_height_px = 300;
     Ok(f.render()?)
@@ -704,4 +734,160 @@ pub fn baseline_vs_extended(
             SeriesStyle::Points
         },
     })?))
+}
+
+// --- dynamic servovalve tests (step responses; MODEL.md 1.4, seed 003 Figs. 2-6) ---------
+
+/// One signal of a step response: model channel, panel title, axis and seed 003's figure axis
+/// (MODEL.md 1.4.1).
+struct StepSignal {
+    channels: &'static [&'static str],
+    metric: &'static str,
+    title: &'static str,
+    figure: &'static str,
+    axis: fn() -> Axis,
+    seed_axis: (f64, f64),
+}
+
+const STEP_SIGNALS: &[StepSignal] = &[
+    StepSignal {
+        channels: &["theta_rel"],
+        metric: "theta_rel",
+        title: "relative flapper displacement",
+        figure: "Fig. 2",
+        axis: || Axis::new("r_f θ / x_f0", Unit::none()),
+        seed_axis: (-0.05, 0.2),
+    },
+    StepSignal {
+        channels: &["pd_Pa"],
+        metric: "pd_Pa",
+        title: "spool pressure difference p_d",
+        figure: "Fig. 3",
+        axis: || Axis::new("p_d", Unit::si("Pa")),
+        seed_axis: (0.0, 6000.0),
+    },
+    StepSignal {
+        channels: &["p1L_Pa", "p1D_Pa"],
+        metric: "p1L_Pa",
+        title: "nozzle pressures p_1L, p_1D",
+        figure: "Fig. 4",
+        axis: || Axis::new("p_1L, p_1D", Unit::new("kPa", 1e-3)),
+        seed_axis: (7.66e5, 7.72e5),
+    },
+    StepSignal {
+        channels: &["x_m"],
+        metric: "x_m",
+        title: "spool displacement x",
+        figure: "Fig. 5",
+        axis: || Axis::new("x", Unit::um()),
+        seed_axis: (-0.5e-5, 3.5e-5),
+    },
+    StepSignal {
+        channels: &["q_m3s"],
+        metric: "q_m3s",
+        title: "volume flow Q_SV",
+        figure: "Fig. 6",
+        axis: || Axis::new("Q_SV", Unit::new("cm³/s", 1e6)),
+        seed_axis: (-1e-5, 6e-5),
+    },
+];
+
+/// A step response in seed 003's layout (Figs. 2-6: one panel per signal the model predicts,
+/// two columns), measured (points) against the model (line). For an input set the panels
+/// span seed 003's figure axes, widened to the model's range so that nothing is clipped.
+pub fn step_traces(v: &View, run_index: usize, title: &str) -> Result<String> {
+    let run = &v.ds.runs[run_index];
+    let pred = v.preds[run_index];
+    let t = run.t_s().unwrap_or(&[]).to_vec();
+    let mut panels = Vec::new();
+    for (k, sig) in STEP_SIGNALS.iter().enumerate() {
+        let mut p = Panel::new(
+            format!(
+                "{}) {}: {}",
+                (b'a' + k as u8) as char,
+                sig.figure,
+                sig.title
+            ),
+            Axis::new("t", Unit::ms()),
+            (sig.axis)(),
+        );
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for (j, ch) in sig.channels.iter().enumerate() {
+            if let Some(y) = run.table.get(ch) {
+                p.series.push(
+                    Series::points(format!("{ch} measured"), t.clone(), y.to_vec())
+                        .with_color(Color::Palette(j)),
+                );
+            }
+            if let Some(y) = pred.and_then(|p| p.channel(ch)) {
+                for &x in y {
+                    lo = lo.min(x);
+                    hi = hi.max(x);
+                }
+                p.series.push(
+                    Series::line(format!("{ch} model"), t.clone(), y.to_vec())
+                        .with_color(Color::Palette(j))
+                        .with_stroke(2),
+                );
+            }
+        }
+        if p.series.is_empty() {
+            continue;
+        }
+        if v.ds.meta.inputs_only() && lo.is_finite() {
+            p.y_range = Some((sig.seed_axis.0.min(lo), sig.seed_axis.1.max(hi)));
+        }
+        panels.push(p);
+    }
+    Ok(Figure::new(title, panels, 2).render()?)
+}
+
+/// The model's extremes and final value of each step signal against seed 003's figure axes
+/// (MODEL.md 1.4.1), from the run's metrics.
+pub fn step_table(pred: Option<&Prediction>, run_id: &str) -> Option<rep::Table> {
+    let Some(Prediction::Traces(tr)) = pred else {
+        return None;
+    };
+    let mut table = rep::Table::new(&[
+        "signal",
+        "seed 003",
+        "figure axis",
+        "model min",
+        "model max",
+        "t at max [ms]",
+        "model final",
+        "inside the axis",
+    ])
+    .with_caption(format!(
+        "Run `{run_id}`: the model's extremes and final values against the axes of seed 003's figures (MODEL.md 1.4.1); SI units."
+    ));
+    let mut any = false;
+    for sig in STEP_SIGNALS {
+        let mut names = vec![sig.metric];
+        if sig.metric == "p1L_Pa" {
+            names.push("p1D_Pa");
+        }
+        for name in names {
+            let m = |k: &str| tr.metrics.get(&format!("step.{name}.{k}")).copied();
+            let (Some(lo), Some(hi), Some(fin), Some(tm)) =
+                (m("min"), m("max"), m("final"), m("t_max_s"))
+            else {
+                continue;
+            };
+            any = true;
+            let (a, b) = sig.seed_axis;
+            let inside = lo >= a && hi <= b;
+            table = table.row(vec![
+                rep::Cell::code(name),
+                rep::Cell::text(sig.figure),
+                rep::Cell::text(format!("{a:.4e} .. {b:.4e}")),
+                rep::Cell::number(lo).numeric(),
+                rep::Cell::number(hi).numeric(),
+                rep::Cell::number(tm * 1e3).numeric(),
+                rep::Cell::number(fin).numeric(),
+                rep::Cell::text(if inside { "yes" } else { "no" }).warn(!inside),
+            ]);
+        }
+    }
+    any.then_some(table)
 }

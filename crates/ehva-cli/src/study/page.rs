@@ -229,7 +229,37 @@ fn data_figures(r: &mut HtmlReport, st: &Stage, v: &View, dsname: &str) -> Resul
                     figs::chamber_pressure(v, &lift, &format!("Chamber pressure, {dsname}"))?,
                 )?;
             }
+            FigureKind::ErStaticLaw | FigureKind::Bode | FigureKind::ErFlow => {
+                super::er::figures(r, st, v, dsname, *f)?;
+            }
+            FigureKind::StepTraces => step_figures(r, st, v, dsname)?,
             _ => {}
+        }
+    }
+    Ok(())
+}
+
+/// Step responses in seed 003's layout and their extremes against its figure axes.
+fn step_figures(r: &mut HtmlReport, st: &Stage, v: &View, dsname: &str) -> Result<()> {
+    for (k, run) in v.ds.runs.iter().enumerate() {
+        if run.test != ehva_data::TestKind::StepResponse {
+            continue;
+        }
+        let title = st
+            .run_titles
+            .get(&run.id)
+            .cloned()
+            .unwrap_or(run.id.clone());
+        r.figure(
+            &format!("{}-step-{}", st.id, run.id.replace('_', "-")),
+            format!("Step response `{}` of {dsname} in the layout of seed 003 Figs. 2-6: a) relative flapper displacement, b) pressure difference over the spool, c) nozzle pressures, d) spool displacement, e) volume flow; markers measured, lines the model of this stage.", run.id),
+            figs::step_traces(v, k, &format!("Step response, {title}"))?,
+        )?;
+        // an input set reproduces seed 003's figures: its extremes against their axes
+        if v.ds.meta.inputs_only() {
+            if let Some(t) = figs::step_table(v.preds[k], &run.id) {
+                r.table(t);
+            }
         }
     }
     Ok(())
@@ -678,6 +708,62 @@ fn model_param_rows(m: &ModelReport) -> Vec<ParameterRow> {
         .collect()
 }
 
+/// The diagnosis's backward elimination and the detectability limits of the effects it did
+/// not select (ehva_diagnosis::backward, ::detect).
+fn diagnosis_backward_and_limits(r: &mut HtmlReport, d: &Diagnosis) {
+    if !d.backward.is_empty() {
+        r.subsection("Backward elimination");
+        r.paragraph("Each selected effect against the model holding all the others, with the forward rules (LRT at the level it was admitted at, ΔAIC, ΔBIC, held-out gain); what no longer earns its place is dropped.");
+        let mut t = Table::new(&[
+            "round",
+            "effect",
+            "against",
+            "LRT p",
+            "ΔAIC",
+            "ΔBIC",
+            "held-out gain",
+            "decision",
+        ]);
+        for b in &d.backward {
+            let [p, a, bic, ho] = b.cells();
+            t.rows.push(vec![
+                Cell::text(b.round.to_string()).numeric(),
+                Cell::code(&b.effect).warn(!b.kept),
+                Cell::text(if b.against.is_empty() {
+                    "baseline".to_string()
+                } else {
+                    b.against.join(" + ")
+                }),
+                Cell::text(p).numeric(),
+                Cell::text(a).numeric(),
+                Cell::text(bic).numeric(),
+                Cell::text(ho).numeric(),
+                Cell::text(&b.note),
+            ]);
+        }
+        r.table(t);
+    }
+    if !d.detectability.is_empty() {
+        r.subsection("Detectability of the effects not selected");
+        r.paragraph(format!("The smallest magnitude of each effect this dataset would have revealed with {:.0} % power under the decision rules (linearised at the final model, effective-sample-size corrected; experiments/DIAGNOSIS.md checks it against full diagnoses).", 100.0 * ehva_diagnosis::detect::POWER));
+        let mut t = Table::new(&[
+            "effect",
+            "detectable from",
+            "non-centrality needed",
+            "at the range's end",
+        ]);
+        for x in &d.detectability {
+            t.rows.push(vec![
+                Cell::code(&x.effect),
+                Cell::text(x.limit_text()),
+                Cell::text(format!("{:.1}", x.lambda_required)).numeric(),
+                Cell::text(format!("{:.1}", x.lambda_max)).numeric(),
+            ]);
+        }
+        r.table(t);
+    }
+}
+
 fn diagnose_section(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<()> {
     let d: &Diagnosis = &o.diagnosis;
     let ds = &o.ds;
@@ -690,6 +776,9 @@ fn diagnose_section(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<(
         r.paragraph(t.clone());
     }
     r.note(format!("Verdict: {}", d.verdict));
+    if let Some(b) = &d.detection_bound {
+        r.paragraph(format!("Bound: {b}."));
+    }
     let g = &d.gain;
     r.key_values([
         ("dataset".to_string(), dataset_line(ds, &st.dataset_key)),
@@ -831,6 +920,7 @@ fn diagnose_section(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<(
             }
         }
     }
+    diagnosis_backward_and_limits(r, d);
     for a in &d.ambiguities {
         let items: Vec<String> = a
             .separating_experiment
@@ -1060,6 +1150,7 @@ pub fn report(
             Outcome::Diagnose(d) => diagnose_section(&mut r, st, d)?,
         }
     }
+    super::er::section(&mut r, &super::er::evaluate(&study.claims, outcomes));
     gate_section(&mut r, study, gate, block);
     r.section("Reproduce");
     r.preformatted(format!(
@@ -1141,7 +1232,7 @@ pub fn results_json(
             "result": body,
         }));
     }
-    Ok(json!({
+    let mut out = json!({
         "format": "ehva-study-results/1",
         "study": study.name,
         "title": study.title,
@@ -1149,5 +1240,10 @@ pub fn results_json(
         "stages": stages,
         "gate": gate,
         "suggested_thresholds": suggestions,
-    }))
+    });
+    // only studies with [[claim]] tables carry the key (the others' bytes stay as they were)
+    if !study.claims.is_empty() {
+        out["claims"] = super::er::json(&super::er::evaluate(&study.claims, outcomes));
+    }
+    Ok(out)
 }

@@ -87,10 +87,19 @@ pub enum FigureKind {
     CandidateRanking,
     /// Diagnosis: measured against the baseline and the extended model.
     BaselineVsExtended,
+    /// ER valve drop against flow per field (seed 002 Fig. 6; study/er.rs).
+    ErStaticLaw,
+    /// Amplitude and phase of each frequency-response run (study/er.rs).
+    Bode,
+    /// ER main-stage flow against control pressure and field (seed 002 Figs. 15-16).
+    ErFlow,
+    /// Step responses in seed 003's layout (Figs. 2-6) with the model's extremes against the
+    /// figures' axes (MODEL.md 1.4.1).
+    StepTraces,
 }
 
 impl FigureKind {
-    pub const ALL: [FigureKind; 12] = [
+    pub const ALL: [FigureKind; 16] = [
         FigureKind::FlowCharacteristics,
         FigureKind::FlowGain,
         FigureKind::PressureGain,
@@ -103,6 +112,10 @@ impl FigureKind {
         FigureKind::Profiles,
         FigureKind::CandidateRanking,
         FigureKind::BaselineVsExtended,
+        FigureKind::ErStaticLaw,
+        FigureKind::Bode,
+        FigureKind::ErFlow,
+        FigureKind::StepTraces,
     ];
 
     pub fn name(self) -> &'static str {
@@ -119,6 +132,10 @@ impl FigureKind {
             FigureKind::Profiles => "profiles",
             FigureKind::CandidateRanking => "candidate_ranking",
             FigureKind::BaselineVsExtended => "baseline_vs_extended",
+            FigureKind::ErStaticLaw => "er_static_law",
+            FigureKind::Bode => "bode",
+            FigureKind::ErFlow => "er_flow",
+            FigureKind::StepTraces => "step_traces",
         }
     }
 
@@ -131,7 +148,8 @@ impl FigureKind {
         use FigureKind::*;
         match self {
             FlowCharacteristics | FlowGain | PressureGain | Leakage | PressureFlow
-            | LiftKinematics | ChamberPressure | Residuals => true,
+            | LiftKinematics | ChamberPressure | Residuals | ErStaticLaw | Bode | ErFlow
+            | StepTraces => true,
             Correlation | Profiles => kind == StageKind::Fit,
             CandidateRanking | BaselineVsExtended => kind == StageKind::Diagnose,
         }
@@ -146,6 +164,9 @@ impl FigureKind {
             FigureKind::Leakage => Some(T::InternalLeakage),
             FigureKind::PressureFlow => Some(T::PressureFlow),
             FigureKind::LiftKinematics | FigureKind::ChamberPressure => Some(T::LiftTrace),
+            FigureKind::ErStaticLaw => Some(T::ErPressureDrop),
+            FigureKind::Bode => Some(T::FrequencyResponse),
+            FigureKind::StepTraces => Some(T::StepResponse),
             _ => None,
         }
     }
@@ -249,6 +270,8 @@ pub struct Study {
     pub margin: f64,
     pub stages: Vec<Stage>,
     pub thresholds: Vec<Threshold>,
+    /// `[[claim]]`: a paper's stated figures against the model (study/er.rs).
+    pub claims: Vec<super::er::Claim>,
 }
 
 /// Largest margin a threshold may state: beyond it the gate would not catch a doubling of the
@@ -584,6 +607,8 @@ pub fn parse(text: &str, path: &Path) -> Result<Study, StudyError> {
             });
         }
     }
+    let ids: Vec<String> = stages.iter().map(|s| s.id.clone()).collect();
+    let claims = super::er::parse_claims(&file, &root, &ids)?;
     top.unknown(
         &[
             "format",
@@ -592,6 +617,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Study, StudyError> {
             "margin",
             "stage",
             "threshold",
+            "claim",
         ],
         "a study",
     )?;
@@ -603,6 +629,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Study, StudyError> {
         margin,
         stages,
         thresholds,
+        claims,
     })
 }
 
@@ -679,10 +706,10 @@ fn parse_stage(
     }
     let params = k.symbol_values("params")?;
     let servovalve = k.string("servovalve")?.unwrap_or_else(|| "reduced".into());
-    if !["reduced", "two-stage"].contains(&servovalve.as_str()) {
+    if !["reduced", "two-stage", "flapper-nozzle", "auto"].contains(&servovalve.as_str()) {
         return Err(k.err(
             "servovalve",
-            format!("`{servovalve}`: expected `reduced` or `two-stage`"),
+            format!("`{servovalve}`: expected `reduced`, `two-stage`, `flapper-nozzle` or `auto`"),
         ));
     }
     let rtol = k.number("rtol")?;

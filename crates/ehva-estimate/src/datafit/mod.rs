@@ -665,7 +665,7 @@ pub fn explain_flags(r: &FitResult) -> Vec<String> {
 /// What a `Phase` is called in progress messages.
 pub fn phase_label(p: Phase) -> &'static str {
     match p {
-        Phase::LocalFit => "fit",
+        Phase::LocalFit => "local fit",
         Phase::MultiStart => "multi-start",
         Phase::Profile => "profiles",
     }

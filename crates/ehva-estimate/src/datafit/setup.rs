@@ -70,20 +70,27 @@ use Scale::{Linear as Lin, Log};
 /// | `x_max` | 20 um .. 2 mm (log) | |
 /// | `R`, `L` | 1 .. 1e4 Ohm, 0.1 mH .. 2 H (log) | coils of bench servovalves |
 /// | `w_v`, `z_v` | 60 .. 2e4 rad/s (log), 0.05 .. 3 | 10 Hz .. 3 kHz |
-/// | `V0` | 1e-8 .. 1e-4 m^3 (log) | 0.01 .. 100 cm^3 |
+/// | `V0`, `V0B` | 1e-8 .. 1e-4 m^3 (log) | 0.01 .. 100 cm^3 |
 /// | `E` | 1e8 .. 3e9 Pa (log) | aerated oil and hose compliance .. stiff mineral oil |
 /// | `k_v` | 1e-16 .. 1e-9 m^3/(s Pa) (log) | 1e-16 is no leakage at any bench pressure |
 /// | `C`, `C_v` | 0 .. 1000, 0 .. 500 N s/m | |
 /// | `F_t`, `F_tv` | 0 .. 300, 0 .. 200 N | up to about the spring preload |
-/// | `A`, `y_pmax`, `D_vs` | 1e-6 .. 1e-3 m^2 (log), 1 .. 30 mm, 5 .. 60 mm | |
+/// | `A`, `A_B`, `y_pmax`, `D_vs` | 1e-6 .. 1e-3 m^2 (log), 1 .. 30 mm, 5 .. 60 mm | |
 /// | `m_p`, `m_v` | 1 g .. 1 kg (log) | |
 /// | `k`, `F_0` | 1e3 .. 2e5 N/m (log), 0 .. 2000 N | |
 /// | `p_min` | -0.1 .. 0 MPa | |
+/// | `k_eta`, `m_eta` | 1 .. 1e3 Pa s (log), 0.3 .. 3 | ER law's field coefficient and exponent around seed 002's 30.25 and 1.431 |
+/// | `w_er`, `x_lap`, `A_d` | 0.1 .. 20 mm (log), -0.5 .. 0.5 mm, 1e-5 .. 2e-3 m^2 (log) | ER main stage: ported width, lap, diaphragm area (3.6 .. 50 mm diameter) |
 pub const DEFAULT_BOUNDS: &[BoundSpec] = &[
     b("R", 1.0, 1.0e4, Log),
     b("L", 1.0e-4, 2.0, Log),
     b("k_x", 1.0e-4, 2.0e-2, Log),
     b("i_0", -0.02, 0.02, Lin),
+    // MODEL.md 1.4 (flapper-nozzle, seed 003 Table 1 in the middle)
+    b("c_dm", 0.3, 1.0, Lin),
+    b("c_dn", 0.3, 1.0, Lin),
+    b("c_phi", 1.0e-4, 1.0, Log),
+    b("k_a", -5.0, 5.0, Lin),
     b("x_max", 2.0e-5, 2.0e-3, Log),
     b("w_v", 60.0, 2.0e4, Log),
     b("z_v", 0.05, 3.0, Lin),
@@ -100,10 +107,12 @@ pub const DEFAULT_BOUNDS: &[BoundSpec] = &[
     b("x_PB", -1.0e-4, 1.0e-4, Lin),
     b("x_BT", -1.0e-4, 1.0e-4, Lin),
     b("V0", 1.0e-8, 1.0e-4, Log),
+    b("V0B", 1.0e-8, 1.0e-4, Log),
     b("E", 1.0e8, 3.0e9, Log),
     b("k_v", 1.0e-16, 1.0e-9, Log),
     b("p_min", -1.0e5, 0.0, Lin),
     b("A", 1.0e-6, 1.0e-3, Log),
+    b("A_B", 1.0e-6, 1.0e-3, Log),
     b("y_pmax", 1.0e-3, 3.0e-2, Lin),
     b("m_p", 1.0e-3, 1.0, Log),
     b("m_v", 1.0e-3, 1.0, Log),
@@ -114,6 +123,13 @@ pub const DEFAULT_BOUNDS: &[BoundSpec] = &[
     b("C_v", 0.0, 500.0, Lin),
     b("F_tv", 0.0, 200.0, Lin),
     b("D_vs", 5.0e-3, 6.0e-2, Lin),
+    // ER servovalve (MODEL.md 6): the law's field coefficient and exponent around seed 002's
+    // 30.25 and 1.431; the main stage's free quantities (6.4, readings 16-17)
+    b("k_eta", 1.0, 1.0e3, Log),
+    b("m_eta", 0.3, 3.0, Lin),
+    b("w_er", 1.0e-4, 2.0e-2, Log),
+    b("x_lap", -5.0e-4, 5.0e-4, Lin),
+    b("A_d", 1.0e-5, 2.0e-3, Log),
 ];
 
 /// Errors in choosing what to fit: all bad input.
@@ -157,8 +173,18 @@ pub fn default_free(kind: DeviceKind) -> &'static [&'static str] {
             "x_PA", "x_AT", "x_PB", "x_BT", "K_PA", "K_AT", "K_PB", "K_BT", "k_x",
         ],
         DeviceKind::ValveDrive => &["C", "F_t", "k_v", "E", "V0"],
+        DeviceKind::ValveDriveDouble => &["C", "F_t", "k_v", "E", "V0", "V0B"],
+        // the ER valve's free quantities are named per study (--free)
+        // the ER law's field coefficient and exponent (Fig. 6 data); a study names the main
+        // stage's free quantities (c_s, w_er, x_lap, A_d) explicitly
+        DeviceKind::ServovalveEr => &["k_eta", "m_eta"],
     }
 }
+
+/// The default free symbols of a flapper-nozzle servovalve (`[device] pilot_model =
+/// "flapper_nozzle_seed003"`): the main-stage discharge coefficient (flow gain), the armature
+/// damping and the net torque-motor stiffness, which a datasheet rarely gives.
+pub const FLAPPER_FREE: &[&str] = &["c_dm", "c_phi", "k_a"];
 
 /// Default bounds and scale of `symbol` ([`DEFAULT_BOUNDS`], then the effect catalogue).
 pub fn default_bounds(symbol: &str) -> Option<(f64, f64, Scale)> {
@@ -209,12 +235,12 @@ pub fn free_symbols(
             }
         }
         None => {
-            out.extend(
-                default_free(ds.device.kind)
-                    .iter()
-                    .filter(|s| !known(s))
-                    .map(|s| s.to_string()),
-            );
+            // MODEL.md 1.4: a flapper-nozzle valve's unknowns are not the edge laps of 2
+            let defaults = match ds.device.pilot_model.as_deref() {
+                Some("flapper_nozzle_seed003") => FLAPPER_FREE,
+                _ => default_free(ds.device.kind),
+            };
+            out.extend(defaults.iter().filter(|s| !known(s)).map(|s| s.to_string()));
         }
     }
     for e in effects.iter() {

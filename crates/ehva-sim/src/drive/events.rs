@@ -227,8 +227,9 @@ pub(crate) fn apply(
         Trigger::Stop => {
             push(events, EventKind::PistonStop, v);
             s[ky] = d.y_pmax;
-            if v > d.v_rest {
-                // the piston stops; the valve goes on alone at the same speed
+            if v > d.v_rest && d.dbl.is_none() {
+                // the piston stops; the valve goes on alone at the same speed (single-acting
+                // only: in 3.4 piston and valve are one body, the stop impact is plastic)
                 push(events, EventKind::Separation, v);
                 free(Mode::Separated)
             } else {

@@ -1,6 +1,6 @@
 //! The hybrid single-acting valve drive (MODEL.md 3) with the servovalve of 1.1-1.3 and every
 //! dynamic effect of 4.1: [`simulate_lift`] turns a run (times, input, supply) into a lift
-//! trace.
+//! trace. The double-acting drive of 3.4 is this drive with a second chamber: [`double`].
 //!
 //! # Model
 //! States: coil current `i` (voltage input only), spool `x, x'` (reduced, 1.2) or armature and
@@ -42,6 +42,7 @@
 //!   in `together`, the same rule the piston stop uses.
 //! - The output `x_m` is the opening the edges see, `x_e = clamp(x)`.
 
+pub mod double;
 mod events;
 mod model;
 #[cfg(test)]
@@ -169,6 +170,9 @@ pub struct LiftOutput {
     pub y_true_m: Vec<f64>,
     pub v_m_s: Vec<f64>,
     pub pa_pa: Vec<f64>,
+    /// Chamber B pressure of the double-acting drive (MODEL.md 3.4); empty for the
+    /// single-acting drive.
+    pub pb_pa: Vec<f64>,
     /// Coil current (the state, or the given current input).
     pub i_a: Vec<f64>,
     /// Spool opening seen by the edges, `x_e`.
@@ -187,7 +191,7 @@ impl LiftOutput {
     }
 }
 
-fn validate(run: &LiftRun, opts: &SimOptions) -> Result<(), SimError> {
+pub(crate) fn validate(run: &LiftRun, opts: &SimOptions) -> Result<(), SimError> {
     let t = run.t_s;
     if t.len() < 2 {
         return Err(SimError::InvalidInput(format!(
@@ -308,6 +312,7 @@ pub(crate) fn integrate_run(
         y_true_m: Vec::with_capacity(n_out),
         v_m_s: Vec::with_capacity(n_out),
         pa_pa: Vec::with_capacity(n_out),
+        pb_pa: Vec::new(),
         i_a: Vec::with_capacity(n_out),
         x_m: Vec::with_capacity(n_out),
         mode: Vec::with_capacity(n_out),
@@ -321,6 +326,9 @@ pub(crate) fn integrate_run(
         out.y_true_m.push(st[lay.y]);
         out.v_m_s.push(st[lay.v]);
         out.pa_pa.push(st[lay.pa]);
+        if let Some(k) = lay.pb {
+            out.pb_pa.push(st[k]);
+        }
         out.i_a.push(drive.current(t, st));
         out.x_m.push(drive.x_e(st));
         out.mode.push(mode);
@@ -435,6 +443,9 @@ pub(crate) fn integrate_run(
         // Projection onto the vapour floor (the band keeps p above it up to rounding).
         if s[lay.pa] < drive.p_min {
             s[lay.pa] = drive.p_min;
+        }
+        if let Some(k) = lay.pb {
+            s[k] = s[k].max(drive.p_min);
         }
     }
     // Rows not yet recorded can only lie within `near` of the end: the state is final there.

@@ -5,6 +5,7 @@
 //! off *or at its null*, and then the code takes exactly the baseline path (no extra state, no
 //! extra arithmetic), so a null effect reproduces the baseline bit for bit.
 
+use super::double::Double;
 use super::{LiftRun, Mode, SimOptions};
 use crate::edges::EdgeLaw;
 use crate::effects::{Effect, EffectSet};
@@ -67,6 +68,8 @@ pub(crate) struct Layout {
     /// `spring_surge`: mid-coil node position and velocity.
     pub ysp: Option<usize>,
     pub vsp: Option<usize>,
+    /// Double-acting drive (MODEL.md 3.4): chamber B pressure.
+    pub pb: Option<usize>,
     pub n: usize,
 }
 
@@ -252,7 +255,9 @@ pub(crate) struct Drive<'a> {
     /// Closed rest position the lift sensor is zeroed at (0 for a rigid seat).
     pub y_rest: f64,
     pa0: f64,
-    scales: Vector,
+    pub(super) scales: Vector,
+    /// Double-acting drive (MODEL.md 3.4): chamber B and its edges; `None` = single-acting.
+    pub dbl: Option<Double>,
 }
 
 fn need(symbol: &str, value: f64, ok: bool, what: &str) -> Result<(), SimError> {
@@ -301,6 +306,13 @@ impl<'a> Drive<'a> {
             }
         }
         let model = opts.servovalve;
+        if model == ServovalveModel::FlapperNozzle {
+            return Err(SimError::InvalidInput(
+                "the flapper-nozzle servovalve (MODEL.md 1.4) runs the dynamic servovalve tests, \
+                 not a valve drive"
+                    .to_string(),
+            ));
+        }
         if model == ServovalveModel::TwoStage && effects.has(Effect::SpoolFlowForce) {
             return Err(SimError::EffectNotApplicable {
                 effect: Effect::SpoolFlowForce.name().to_string(),
@@ -399,6 +411,7 @@ impl<'a> Drive<'a> {
             ym,
             ysp,
             vsp,
+            pb: None,
             n,
         };
 
@@ -552,6 +565,7 @@ impl<'a> Drive<'a> {
             y_rest,
             pa0: run.pa0_pa,
             scales,
+            dbl: None,
         })
     }
 
@@ -594,13 +608,17 @@ impl<'a> Drive<'a> {
     }
 
     /// Drop across the active edge for the flow force (MODEL.md 1.3, 4.1 spool_flow_force):
-    /// `p_Sv - p_V` for `x_e >= 0`, else `p_V - p_T`, taken as >= 0 like `steady_spool`.
+    /// `p_Sv - p_V` for `x_e >= 0`, else `p_V - p_T` (double-acting, 3.4: `p_Sv - p_B`), taken
+    /// as >= 0 like `steady_spool`.
     #[inline]
-    fn active_drop(&self, x_e: f64, p_sv: f64, p_v: f64) -> f64 {
+    fn active_drop(&self, x_e: f64, p_sv: f64, p_v: f64, s: &Vector) -> f64 {
         let d = if x_e >= 0.0 {
             p_sv - p_v
         } else {
-            p_v - self.p_t
+            match self.lay.pb {
+                Some(k) => p_sv - s[k],
+                None => p_v - self.p_t,
+            }
         };
         d.max(0.0)
     }
@@ -654,7 +672,12 @@ impl<'a> Drive<'a> {
     /// release tests of MODEL.md 3.2): `A p_A + m g - F_spring(y) - F_g`.
     #[inline]
     pub fn rest_force(&self, s: &Vector, y: f64, pcyl: f64) -> f64 {
-        self.a * s[self.lay.pa] + self.m_g - self.spring(y, s) - self.a_z * pcyl
+        let f = self.a * s[self.lay.pa] + self.m_g - self.spring(y, s) - self.a_z * pcyl;
+        // 3.4: the annulus pressure pushes towards the seat
+        match (&self.dbl, self.lay.pb) {
+            (Some(d), Some(k)) => f - d.a_b * s[k],
+            _ => f,
+        }
     }
 
     /// Effective bulk modulus (4.1 air_entrainment) or `E`.
@@ -672,7 +695,7 @@ impl<'a> Drive<'a> {
 
     /// The vapour floor as a non-chattering state constraint (see [`FLOOR_BAND_PA`]).
     #[inline]
-    fn floor(&self, p: f64, rate: f64) -> f64 {
+    pub(super) fn floor(&self, p: f64, rate: f64) -> f64 {
         if rate < 0.0 {
             let w = (p - self.p_min) * (1.0 / FLOOR_BAND_PA);
             if w < 1.0 {
@@ -710,7 +733,7 @@ impl<'a> Drive<'a> {
                     - self.c_phi * phid
                     - self.k_a * phi)
                     * self.inv_j;
-                let dp = self.active_drop(x_e, p_sv, p_v);
+                let dp = self.active_drop(x_e, p_sv, p_v, s);
                 ds[lay.xd] = (self.g_arm * phi
                     - self.c_s * xd
                     - self.f_ts * (xd / self.v_e).tanh()
@@ -721,7 +744,7 @@ impl<'a> Drive<'a> {
                 // 1.2 reduced spool; 4.1 spool_flow_force divides the target
                 let mut target = self.k_x * (i - self.i_0);
                 if let Some(kappa) = self.kappa {
-                    target /= 1.0 + kappa * self.active_drop(x_e, p_sv, p_v);
+                    target /= 1.0 + kappa * self.active_drop(x_e, p_sv, p_v, s);
                 }
                 ds[lay.xd] = self.w2 * (target - x) - self.two_zw * xd;
             }
@@ -730,9 +753,19 @@ impl<'a> Drive<'a> {
         // 2 / 3.1 edge flows at the valve-port pressures
         let q_s = self.law.flow(self.k_qs, x_e - self.x0s, p_sv, p_v);
         let q_t = self.law.flow(self.k_qt, -x_e - self.x0t, p_v, self.p_t);
-        // 4.1 supply_dynamics: C_s dp_Sv/dt = (p_S - p_Sv)/R_s - Q_S
+        // 3.4 edges PB and BT of the double-acting drive
+        let q_b = self
+            .dbl
+            .as_ref()
+            .zip(lay.pb)
+            .map(|(d, k)| d.flows(self, x_e, p_sv, s[k]));
+        // 4.1 supply_dynamics: C_s dp_Sv/dt = (p_S - p_Sv)/R_s - Q_S (3.4: Q_S = Q_PA + Q_PB)
         if let (Some((inv_rs, inv_cs)), Some(k)) = (self.supply, lay.psv) {
-            ds[k] = ((self.p_s - p_sv) * inv_rs - q_s) * inv_cs;
+            let q_sup = match q_b {
+                Some((q_pb, _)) => q_s + q_pb,
+                None => q_s,
+            };
+            ds[k] = ((self.p_s - p_sv) * inv_rs - q_sup) * inv_cs;
         }
         // 4.1 line_dynamics: V_l/E dp_V/dt = Q_S - Q_T - q_l; the chamber receives q_l
         let q_in = match (self.line, lay.pv) {
@@ -764,6 +797,9 @@ impl<'a> Drive<'a> {
                 };
                 let mut force =
                     self.a * p_a + self.m_g - self.spring(y, s) - self.c * v - fric - f_g;
+                if let (Some(d), Some(k)) = (&self.dbl, lay.pb) {
+                    force -= d.a_b * s[k]; // 3.4: annulus pressure
+                }
                 if r.contact == Contact::Pressed {
                     if let Some((k_st, c_st)) = self.seat {
                         // 4.1 seat_compliance: one-sided spring-damper below y = 0
@@ -786,6 +822,9 @@ impl<'a> Drive<'a> {
         let vol = self.v0 + self.a * y_p;
         let rate = self.e_eff(p_a) / vol * (q_in - self.a * v_p - self.k_v * p_a);
         ds[lay.pa] = self.floor(p_a, rate);
+        if let (Some(d), Some(k), Some(q)) = (&self.dbl, lay.pb, q_b) {
+            ds[k] = d.chamber_rate(self, q, y_p, v_p, s[k]);
+        }
 
         // 4.1 spring_surge: m_sp y_sp'' = 2k (y - y_sp) - 2k y_sp - c_sp y_sp'
         if let (Some((two_k, inv_msp, c_sp)), Some(ky), Some(kv)) = (self.surge, lay.ysp, lay.vsp) {
@@ -820,12 +859,15 @@ impl<'a> Drive<'a> {
         // Drop across the edge the steady spool opens (the sign of x is that of its gain * di).
         let gain = match self.model {
             ServovalveModel::Reduced => self.k_x,
-            ServovalveModel::TwoStage => self.g_arm * self.k_i,
+            ServovalveModel::TwoStage | ServovalveModel::FlapperNozzle => self.g_arm * self.k_i,
         };
         let dp = if gain * di >= 0.0 {
             self.p_s - p_a
         } else {
-            p_a - self.p_t
+            match &self.dbl {
+                Some(d) => self.p_s - d.pb0, // 3.4: edge PB is the active one
+                None => p_a - self.p_t,
+            }
         };
         let x = servovalve::steady_spool(p, self.model, i0, dp, self.kappa.unwrap_or(0.0));
         s[lay.x] = x;
@@ -853,6 +895,9 @@ impl<'a> Drive<'a> {
         }
         if let Some(k) = lay.ysp {
             s[k] = 0.5 * y0;
+        }
+        if let (Some(d), Some(k)) = (&self.dbl, lay.pb) {
+            s[k] = d.pb0;
         }
         s
     }
