@@ -363,6 +363,38 @@ impl Params {
     }
 }
 
+// Parameter checks shared by every device (a value the physics cannot use names its symbol).
+
+pub(crate) fn need(symbol: &str, value: f64, ok: bool, what: &str) -> Result<(), SimError> {
+    if !value.is_finite() {
+        return Err(SimError::BadParameter {
+            symbol: symbol.to_string(),
+            value,
+        });
+    }
+    if !ok {
+        return Err(SimError::InvalidInput(format!(
+            "parameter `{symbol}` = {value} must be {what}"
+        )));
+    }
+    Ok(())
+}
+
+pub(crate) fn positive(symbol: &str, value: f64) -> Result<f64, SimError> {
+    need(symbol, value, value > 0.0, "> 0")?;
+    Ok(value)
+}
+
+pub(crate) fn non_negative(symbol: &str, value: f64) -> Result<f64, SimError> {
+    need(symbol, value, value >= 0.0, ">= 0")?;
+    Ok(value)
+}
+
+pub(crate) fn finite(symbol: &str, value: f64) -> Result<f64, SimError> {
+    need(symbol, value, true, "finite")?;
+    Ok(value)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -26,7 +26,7 @@
 use super::model::Drive;
 use super::{integrate_run, validate, LiftOutput, LiftRun, Mode, SimOptions};
 use crate::effects::{Effect, EffectSet};
-use crate::params::Params;
+use crate::params::{finite, positive, Params};
 use crate::servovalve;
 use crate::{Input, ServovalveModel, SimError};
 
@@ -71,27 +71,6 @@ impl Double {
         let vol = self.v0b + self.a_b * (d.y_pmax - y_p);
         let rate = d.e_eff(p_b) / vol * (q_pb - q_bt + self.a_b * v_p - d.k_v * p_b);
         d.floor(p_b, rate)
-    }
-}
-
-fn finite(symbol: &str, value: f64) -> Result<f64, SimError> {
-    if value.is_finite() {
-        Ok(value)
-    } else {
-        Err(SimError::BadParameter {
-            symbol: symbol.to_string(),
-            value,
-        })
-    }
-}
-
-fn positive(symbol: &str, value: f64) -> Result<f64, SimError> {
-    if finite(symbol, value)? > 0.0 {
-        Ok(value)
-    } else {
-        Err(SimError::InvalidInput(format!(
-            "parameter `{symbol}` = {value} must be > 0"
-        )))
     }
 }
 

@@ -18,32 +18,11 @@ fn dparams() -> Params {
 
 /// 40 ms at 50 kHz: u 0 -> 10 V at 2 ms -> `u_close` at 14 ms.
 fn input(u_close: f64) -> (Vec<f64>, Vec<f64>) {
-    let t: Vec<f64> = (0..2001).map(|k| k as f64 * 2e-5).collect();
-    let u = t
-        .iter()
-        .map(|&t| {
-            if t < 0.002 - 1e-9 {
-                0.0
-            } else if t < 0.014 - 1e-9 {
-                10.0
-            } else {
-                u_close
-            }
-        })
-        .collect();
-    (t, u)
+    crate::drive::tests::step_input(2001, u_close)
 }
 
 fn lift_run<'a>(t: &'a [f64], u: &'a [f64], p_s: f64, pa0: f64) -> LiftRun<'a> {
-    LiftRun {
-        t_s: t,
-        input: Input::Voltage(u),
-        supply_pressure_pa: p_s,
-        tank_pressure_pa: 0.0,
-        spring_preload_n: None,
-        pcyl_pa: None,
-        pa0_pa: pa0,
-    }
+    crate::drive::tests::run_from(t, u, p_s, pa0)
 }
 
 /// Simulates `u_close` at 10 MPa with the initial pressures of MODEL.md 3.4.

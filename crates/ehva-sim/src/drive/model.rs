@@ -10,7 +10,7 @@ use super::{LiftRun, Mode, SimOptions};
 use crate::edges::EdgeLaw;
 use crate::effects::{Effect, EffectSet};
 use crate::integrate::{System, Vector, NMAX};
-use crate::params::Params;
+use crate::params::{finite, need, non_negative, positive, Params};
 use crate::servovalve::{self, k_ff};
 use crate::{Input, ServovalveModel, SimError};
 use std::cell::Cell;
@@ -258,36 +258,6 @@ pub(crate) struct Drive<'a> {
     pub(super) scales: Vector,
     /// Double-acting drive (MODEL.md 3.4): chamber B and its edges; `None` = single-acting.
     pub dbl: Option<Double>,
-}
-
-fn need(symbol: &str, value: f64, ok: bool, what: &str) -> Result<(), SimError> {
-    if !value.is_finite() {
-        return Err(SimError::BadParameter {
-            symbol: symbol.to_string(),
-            value,
-        });
-    }
-    if !ok {
-        return Err(SimError::InvalidInput(format!(
-            "parameter `{symbol}` = {value} must be {what}"
-        )));
-    }
-    Ok(())
-}
-
-fn positive(symbol: &str, value: f64) -> Result<f64, SimError> {
-    need(symbol, value, value > 0.0, "> 0")?;
-    Ok(value)
-}
-
-fn non_negative(symbol: &str, value: f64) -> Result<f64, SimError> {
-    need(symbol, value, value >= 0.0, ">= 0")?;
-    Ok(value)
-}
-
-fn finite(symbol: &str, value: f64) -> Result<f64, SimError> {
-    need(symbol, value, true, "finite")?;
-    Ok(value)
 }
 
 impl<'a> Drive<'a> {

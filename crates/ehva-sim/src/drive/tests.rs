@@ -7,7 +7,13 @@ use crate::metrics::{self, LiftMetrics};
 /// A bench-lift-like run: 60 ms at 50 kHz, u 0 -> 10 V at 2 ms -> `u_close` at 14 ms
 /// (-1.2 V: return opening equal to the overlap, mode A; -10 V: full return opening, mode B).
 fn bench_input(u_close: f64) -> (Vec<f64>, Vec<f64>) {
-    let t: Vec<f64> = (0..3001).map(|k| k as f64 * 2e-5).collect();
+    step_input(3001, u_close)
+}
+
+/// `n` samples at 50 kHz of u 0 -> 10 V at 2 ms -> `u_close` at 14 ms (also the double-acting
+/// drive's tests).
+pub(super) fn step_input(n: usize, u_close: f64) -> (Vec<f64>, Vec<f64>) {
+    let t: Vec<f64> = (0..n).map(|k| k as f64 * 2e-5).collect();
     let u = t
         .iter()
         .map(|&t| {
@@ -24,6 +30,11 @@ fn bench_input(u_close: f64) -> (Vec<f64>, Vec<f64>) {
 }
 
 fn run<'a>(t: &'a [f64], u: &'a [f64], p_s: f64) -> LiftRun<'a> {
+    run_from(t, u, p_s, 0.0)
+}
+
+/// A voltage-driven stand run (no gas force) starting at chamber pressure `pa0`.
+pub(super) fn run_from<'a>(t: &'a [f64], u: &'a [f64], p_s: f64, pa0: f64) -> LiftRun<'a> {
     LiftRun {
         t_s: t,
         input: Input::Voltage(u),
@@ -31,7 +42,7 @@ fn run<'a>(t: &'a [f64], u: &'a [f64], p_s: f64) -> LiftRun<'a> {
         tank_pressure_pa: 0.0,
         spring_preload_n: None,
         pcyl_pa: None,
-        pa0_pa: 0.0,
+        pa0_pa: pa0,
     }
 }
 

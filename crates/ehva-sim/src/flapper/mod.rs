@@ -34,7 +34,7 @@ pub use spool::{simulate_spool, SpoolOutput};
 
 use crate::effects::{Effect, EffectSet};
 use crate::integrate::{Rodas4, StepError, System, Tolerance, Vector, NMAX};
-use crate::params::Params;
+use crate::params::{finite, non_negative, positive, Params};
 use crate::SimError;
 use std::f64::consts::PI;
 
@@ -94,39 +94,6 @@ impl FlapperOutput {
             .zip(&self.p1d_pa)
             .map(|(a, b)| a - b)
             .collect()
-    }
-}
-
-fn positive(symbol: &str, v: f64) -> Result<f64, SimError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(v)
-    } else {
-        Err(SimError::BadParameter {
-            symbol: symbol.into(),
-            value: v,
-        })
-    }
-}
-
-fn non_negative(symbol: &str, v: f64) -> Result<f64, SimError> {
-    if v.is_finite() && v >= 0.0 {
-        Ok(v)
-    } else {
-        Err(SimError::BadParameter {
-            symbol: symbol.into(),
-            value: v,
-        })
-    }
-}
-
-fn finite(symbol: &str, v: f64) -> Result<f64, SimError> {
-    if v.is_finite() {
-        Ok(v)
-    } else {
-        Err(SimError::BadParameter {
-            symbol: symbol.into(),
-            value: v,
-        })
     }
 }
 
