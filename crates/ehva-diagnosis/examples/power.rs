@@ -5,6 +5,7 @@
 //! cargo run --release -p ehva-diagnosis --example power -- power 10 > power.csv
 //! cargo run --release -p ehva-diagnosis --example power -- null 20 > null.csv
 //! cargo run --release -p ehva-diagnosis --example power -- svg power.csv > power.svg
+//! cargo run --release -p ehva-diagnosis --example power -- one 3009 1 0.9  # one 4-way AR(1) null
 //! ```
 //!
 //! `power`: for each effect, the detectability limit `diagnose` states on a null dataset of
