@@ -14,7 +14,7 @@ use std::path::Path;
 
 use ehva_data::{Dataset, DeviceKind};
 use ehva_diagnosis::stand::*;
-use ehva_sim::rng::Rng;
+use ehva_estimate::rng::Rng;
 use ehva_sim::{Effect, EffectSet, Params};
 use serde_json::Value;
 

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use ehva_data::{Column, Dataset, Device, DeviceKind, Meta, Run, Table, TestKind};
-use ehva_sim::rng::Rng;
+use ehva_estimate::rng::Rng;
 
 use crate::common::*;
 

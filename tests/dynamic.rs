@@ -11,8 +11,8 @@
 use std::path::Path;
 
 use ehva_data::{Column, Dataset, Device, DeviceKind, Meta, Run, Table, TestKind};
+use ehva_estimate::rng::Rng;
 use ehva_sim::flapper::{simulate_flapper, ServoOptions, ServoRun};
-use ehva_sim::rng::Rng;
 use ehva_sim::{Effect, EffectSet, Params};
 use serde_json::Value;
 

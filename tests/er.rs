@@ -7,8 +7,8 @@
 //! sensor noise; the folder written for the diagnosis names nothing of the truth.
 
 use ehva_data::{Dataset, Device, DeviceKind, Meta, Run, Table, TestKind};
+use ehva_estimate::rng::Rng;
 use ehva_sim::er::ErLaw;
-use ehva_sim::rng::Rng;
 use ehva_sim::{EffectSet, Params};
 use serde_json::Value;
 

@@ -18,8 +18,8 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use ehva_data::{Dataset, Device, DeviceKind, Meta, Run, Table, TestKind};
+use ehva_estimate::rng::Rng;
 use ehva_sim::er::ErLaw;
-use ehva_sim::rng::Rng;
 use ehva_sim::{EffectSet, Params};
 
 const LPM: f64 = 1.0e-3 / 60.0;

@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use serde_json::{json, Value};
 
 use ehva_data::{Column, Dataset, Table};
-use ehva_estimate::runmodel::{self, Model, Prediction};
+use ehva_model::runmodel::{self, Model, Prediction};
 use ehva_sim::metrics::LiftMetrics;
 use ehva_sim::{Domain, Effect, EffectSet, Params, ServovalveModel};
 

@@ -13,7 +13,7 @@ use clap::Args;
 
 use ehva_data::{Dataset, DeviceKind, TestKind};
 use ehva_diagnosis::{diagnose, DiagnoseError, DiagnoseOptions, Diagnosis};
-use ehva_estimate::runmodel::{self, Model};
+use ehva_model::runmodel::{self, Model};
 use ehva_report::HtmlReport;
 use ehva_sim::EffectSet;
 

@@ -1,6 +1,6 @@
 //! `ehva fit`: estimate unknown coefficients of a dataset with honest uncertainty.
 //!
-//! The work is `ehva_estimate::datafit` (problem, weights, default free sets and bounds, the
+//! The work is `ehva_model::datafit` (problem, weights, default free sets and bounds, the
 //! result and its JSON / TOML forms); this file parses options, shows progress and writes.
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -10,8 +10,8 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::Args;
 
-use ehva_estimate::datafit::{self, output, DataFitError, DataFitOptions};
 use ehva_estimate::MultiStartOptions;
+use ehva_model::datafit::{self, output, DataFitError, DataFitOptions};
 
 use crate::{commands, outdir, InputError, ModelArgs};
 

@@ -207,7 +207,7 @@ fn exit_code(e: &anyhow::Error) -> i32 {
         {
             return 2;
         }
-        if let Some(m) = cause.downcast_ref::<ehva_estimate::runmodel::ModelError>() {
+        if let Some(m) = cause.downcast_ref::<ehva_model::runmodel::ModelError>() {
             return if m.is_bad_input() { 2 } else { 1 };
         }
     }

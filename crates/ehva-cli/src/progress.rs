@@ -5,8 +5,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
 
-use ehva_estimate::datafit;
 use ehva_estimate::{Phase, Progress as EstProgress};
+use ehva_model::datafit;
 
 pub struct Progress {
     label: String,

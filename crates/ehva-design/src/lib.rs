@@ -28,7 +28,7 @@ pub enum DesignError {
     BadInput(String),
     /// The model cannot drive the run (bad input when `bad_input`).
     #[error(transparent)]
-    Model(#[from] ehva_estimate::runmodel::ModelError),
+    Model(#[from] ehva_model::runmodel::ModelError),
     /// A simulation failed.
     #[error("run `{run}`: {source}")]
     Sim {

@@ -5,9 +5,9 @@
 use std::collections::BTreeMap;
 
 use ehva_data::{DeviceKind, Run, TestKind};
-use ehva_estimate::runmodel::{self, Model};
+use ehva_estimate::rng::Rng;
+use ehva_model::runmodel::{self, Model};
 use ehva_sim::drive::{EventKind, LiftOutput, LiftRun, SimOptions};
-use ehva_sim::rng::Rng;
 use ehva_sim::{EffectSet, Input, Params, ServovalveModel};
 
 use crate::command::{breakpoints_of, ClosingCommand, Zoh};

@@ -286,7 +286,7 @@ pub fn optimise_from<P: Plant>(
     let evals = AtomicUsize::new(0);
     let dt = plant.dt_s();
     // 1. seeded screen of the unit box
-    let mut rng = ehva_sim::rng::Rng::seed(spec.seed);
+    let mut rng = ehva_estimate::rng::Rng::seed(spec.seed);
     let points: Vec<Vec<f64>> = (0..spec.screen.max(spec.starts))
         .map(|_| (0..4).map(|_| rng.uniform()).collect())
         .collect();

@@ -3,8 +3,8 @@
 use ehva_data::DeviceKind;
 use ehva_diagnosis::stand::*;
 use ehva_diagnosis::{diagnose, DiagnoseOptions};
-use ehva_estimate::runmodel::{device_params, Model};
-use ehva_sim::rng::Rng;
+use ehva_estimate::rng::Rng;
+use ehva_model::runmodel::{device_params, Model};
 use ehva_sim::{EffectSet, Params};
 use std::collections::BTreeMap;
 use std::time::Instant;

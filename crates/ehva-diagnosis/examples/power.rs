@@ -20,8 +20,8 @@ use std::collections::BTreeMap;
 use ehva_data::{Dataset, DeviceKind};
 use ehva_diagnosis::stand::*;
 use ehva_diagnosis::{diagnose, DiagnoseOptions, Diagnosis};
-use ehva_estimate::runmodel::{device_params, Model};
-use ehva_sim::rng::Rng;
+use ehva_estimate::rng::Rng;
+use ehva_model::runmodel::{device_params, Model};
 use ehva_sim::{EffectSet, Params};
 
 /// One power experiment: an effect, its primary symbol, and the stand design that shows it.

@@ -20,9 +20,9 @@
 use std::collections::BTreeMap;
 
 use ehva_data::{DeviceKind, TestKind};
-use ehva_estimate::runmodel::{fitted_channels, Prediction};
 use ehva_estimate::stats::normal_quantile;
 use ehva_estimate::{effective_sample_size, lag1_autocorrelation, ParamSet};
+use ehva_model::runmodel::{fitted_channels, Prediction};
 use ehva_sim::drive::{EventKind, LiftOutput, Mode};
 use ehva_sim::metrics::opening_edge_s;
 use ehva_sim::{EffectSet, Params};

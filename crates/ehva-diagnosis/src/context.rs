@@ -3,7 +3,7 @@
 //! on any subset of runs.
 //!
 //! * **Weights**: per run and channel from the full-resolution data
-//!   ([`ehva_estimate::datafit::data_weights`]: MAD of second differences, quantisation
+//!   ([`ehva_model::datafit::data_weights`]: MAD of second differences, quantisation
 //!   floor), fixed for every model compared, so costs are comparable.
 //! * **Decimation**: a static run longer than `max_rows` is fitted on every `k`-th row
 //!   (`k = ceil(rows / max_rows)`), the rows taken as the run's own sequence (hysteresis and
@@ -21,13 +21,13 @@ use std::collections::BTreeMap;
 use std::ops::Range;
 
 use ehva_data::{Column, Dataset, DeviceKind, Run, Table, TestKind};
-use ehva_estimate::datafit::{data_weights, Weights};
-use ehva_estimate::runmodel::{
-    self, fitted_channels, predict_from, run_params, Model, ModelError, Prediction,
-};
 use ehva_estimate::{
     effective_sample_size, lag1_autocorrelation, least_squares, Block, EvalError, FitError,
     FitOptions, FitResult, LmOptions, ParamSet, ParamSpec, Problem,
+};
+use ehva_model::datafit::{data_weights, Weights};
+use ehva_model::runmodel::{
+    self, fitted_channels, predict_from, run_params, Model, ModelError, Prediction,
 };
 use ehva_sim::{Effect, EffectSet, Params, ServovalveModel};
 use nalgebra::DMatrix;
@@ -629,8 +629,8 @@ impl Context<'_> {
 mod tests {
     use super::*;
     use crate::stand::{draw_drive, lift_dataset, LiftDesign, Sensors, KNOWN_DRIVE};
-    use ehva_estimate::runmodel::device_params;
-    use ehva_sim::rng::Rng;
+    use ehva_estimate::rng::Rng;
+    use ehva_model::runmodel::device_params;
 
     #[test]
     fn lift_runs_start_from_the_rest_mean_and_carry_initial_pressure_nuisances() {

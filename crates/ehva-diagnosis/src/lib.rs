@@ -4,7 +4,7 @@
 //! `[device]`, the caller's fixed parameters) and:
 //!
 //! 1. **Fits the baseline**: the default free set of the device kind
-//!    ([`ehva_estimate::datafit::free_symbols`]) minus everything fixed, bounded LM (optionally
+//!    ([`ehva_model::datafit::free_symbols`]) minus everything fixed, bounded LM (optionally
 //!    multi-start) on weighted residuals `(model - data) / sigma`, sigma per run and channel
 //!    from the data ([`context`]).
 //! 2. **Shows what it gets wrong** ([`analysis`]): per run and channel, on every row, RMS and
@@ -97,9 +97,9 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::time::Instant;
 
 use ehva_data::{Dataset, DeviceKind, TestKind};
-use ehva_estimate::datafit::{explain_flags, free_symbols, param_set, DataFitOptions, SetupError};
-use ehva_estimate::runmodel::{self, Model, ModelError};
 use ehva_estimate::{FitError, FitResult, MultiStartOptions, ParamSet};
+use ehva_model::datafit::{explain_flags, free_symbols, param_set, DataFitOptions, SetupError};
+use ehva_model::runmodel::{self, Model, ModelError};
 use ehva_sim::{Effect, EffectSet, ServovalveModel};
 
 pub use report::{
@@ -1435,9 +1435,9 @@ fn gain_report(
 mod tests {
     use super::*;
     use crate::stand::{draw_3way, static_dataset, FlowDesign, Sensors, KNOWN_3WAY};
-    use ehva_estimate::runmodel::device_params;
+    use ehva_estimate::rng::Rng;
     use ehva_estimate::ParamSpec;
-    use ehva_sim::rng::Rng;
+    use ehva_model::runmodel::device_params;
     use ehva_sim::Params;
 
     fn flow(seed: u64, effects: &str, set: impl Fn(&mut Params)) -> Dataset {

@@ -29,8 +29,8 @@
 
 use std::collections::BTreeMap;
 
-use ehva_estimate::datafit::default_bounds;
 use ehva_estimate::{ParamSet, ParamSpec, Scale};
+use ehva_model::datafit::default_bounds;
 use ehva_sim::effects::Scale as EScale;
 use ehva_sim::{Effect, EffectSet};
 use nalgebra::DMatrix;

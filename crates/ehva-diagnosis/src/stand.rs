@@ -2,7 +2,7 @@
 //! realistic sensor noise, for testing that diagnosis finds what is hidden.
 //!
 //! The truth (parameters and switched-on effects) drives `ehva-sim` through the same bridge a
-//! fit uses ([`ehva_estimate::runmodel::predict`], integrator at `rtol = 1e-8`); the measured
+//! fit uses ([`ehva_model::runmodel::predict`], integrator at `rtol = 1e-8`); the measured
 //! channels get Gaussian noise and, for the lift, the quantisation of a sensor that reads whole
 //! micrometres. The dataset that comes out names nothing of the truth: `[device]` holds only
 //! the parameters a bench would know (the `known` list), `synthetic = true`, and name, title
@@ -11,8 +11,8 @@
 //! pressure 30 kPa, flow 2e-7 m^3/s (0.012 L/min), load pressure 30 kPa.
 
 use ehva_data::{Dataset, Device, DeviceKind, Edge3, Meta, Run, Table, TestKind};
-use ehva_estimate::runmodel::{predict, predict_from, run_params, Model, ModelError, Prediction};
-use ehva_sim::rng::Rng;
+use ehva_estimate::rng::Rng;
+use ehva_model::runmodel::{predict, predict_from, run_params, Model, ModelError, Prediction};
 use ehva_sim::{EffectSet, Params};
 
 /// Sensor noise of the stand (standard deviations, SI).

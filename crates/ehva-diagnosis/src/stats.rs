@@ -184,7 +184,7 @@ pub fn cosine(a: &[f64], b: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ehva_sim::rng::Rng;
+    use ehva_estimate::rng::Rng;
 
     #[test]
     fn chi2_tail_matches_tables() {

@@ -3,10 +3,10 @@
 //! per sample, 500 samples: 10^4 RK4 steps per residual evaluation), 4 free parameters.
 //! Run: `cargo bench -p ehva-estimate --bench multistart`.
 
+use ehva_estimate::rng::Rng;
 use ehva_estimate::{
     fit, EvalError, FitOptions, MultiStartOptions, ParamSet, ParamSpec, Problem, ProfileOptions,
 };
-use ehva_sim::rng::Rng;
 use std::time::Instant;
 
 const N: usize = 500;

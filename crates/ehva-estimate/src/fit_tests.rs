@@ -3,8 +3,8 @@
 use super::*;
 use crate::error::EvalError;
 use crate::problem::Block;
+use crate::rng::Rng;
 use crate::ParamSpec;
-use ehva_sim::rng::Rng;
 use nalgebra::{DMatrix, DVector};
 
 /// `r_i = (model(theta, t_i) - y_i) / sigma`.

@@ -21,7 +21,7 @@
 //!   Jacobians ([`fd`]) by central (or forward) differences with relative steps, columns in
 //!   parallel (rayon), never stepping outside the box.
 //! * **Multi-start** ([`multistart`]): Latin hypercube over the internal box (log parameters
-//!   sampled log-uniformly), seeded by `ehva_sim::rng::Rng`, starts in parallel; the best
+//!   sampled log-uniformly), seeded by `ehva_estimate::rng::Rng`, starts in parallel; the best
 //!   optimum plus clusters of distinct minima, cost range and parameter spread.
 //! * **Effective sample size**: per block, the lag-1 autocorrelation `rho` of the residuals at
 //!   the optimum gives `n_eff,b = n_b (1 - rho)/(1 + rho)` clamped to `[1, n_b]` (AR(1)
@@ -48,15 +48,12 @@
 //! * **Information criteria** ([`stats`]): `ln L = -(n_eff/2)(ln(2 pi S/n) + 1)`,
 //!   `AIC = -2 ln L + 2k`, `BIC = -2 ln L + k ln n_eff`.
 //!
-//! * **Dataset fits** ([`datafit`]): the [`Problem`] over a dataset's runs and channels
-//!   (`runmodel` simulations), noise weights per run x channel, default free sets and bounds
-//!   per device kind, held-out runs, per-run residuals and information-criteria inputs, and
-//!   the JSON / parameter-file / report forms `ehva fit` writes.
+//! The crate knows nothing of valves and depends on no other ehva crate: the dataset's
+//! problem (runs, channels, weights, bounds per device kind) is `ehva-model`'s.
 //!
 //! Deterministic: the same inputs and seed give bitwise the same result with any thread count
 //! (parallel work is only ever mapped and collected in order, never reduced in parallel).
 
-pub mod datafit;
 pub mod error;
 pub mod fd;
 pub mod fit;
@@ -66,7 +63,7 @@ pub mod noise;
 pub mod params;
 pub mod problem;
 pub mod profile;
-pub mod runmodel;
+pub mod rng;
 pub mod stats;
 pub mod uncertainty;
 

@@ -5,7 +5,7 @@ use crate::error::EvalError;
 use crate::lm::{self, LmOptions, LmOutcome};
 use crate::params::{ParamSet, Space};
 use crate::problem::Residuals;
-use ehva_sim::rng::Rng;
+use crate::rng::Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::BTreeMap;

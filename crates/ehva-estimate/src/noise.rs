@@ -80,7 +80,7 @@ pub fn sigma_from_residuals(residuals: &[f64], n_params: f64) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ehva_sim::rng::Rng;
+    use crate::rng::Rng;
 
     #[test]
     fn differences_recover_white_noise_under_a_smooth_signal_with_steps() {

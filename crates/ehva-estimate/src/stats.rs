@@ -256,7 +256,7 @@ pub fn student_t_quantile(p: f64, nu: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ehva_sim::rng::Rng;
+    use crate::rng::Rng;
 
     #[test]
     fn quantiles_match_tables() {

@@ -18,8 +18,6 @@ pub mod params;
 pub mod servovalve;
 pub mod statics;
 
-pub mod rng;
-
 pub use effects::{Domain, Effect, EffectSet};
 pub use params::{ParamInfo, Params, SYMBOLS};
 

@@ -392,7 +392,7 @@ mod tests {
     fn noise_does_not_move_the_metrics_much() {
         // +-3 um deterministic pseudo-noise, like the bench sensor
         let (t, y, u) = trapezoid();
-        let mut rng = crate::rng::Rng::seed(7);
+        let mut rng = ehva_estimate::rng::Rng::seed(7);
         let yn: Vec<f64> = y.iter().map(|&y| y + rng.range(-3e-6, 3e-6)).collect();
         let a = LiftMetrics::from_trace(&t, &y, &u, Some(3000.0)).unwrap();
         let b = LiftMetrics::from_trace(&t, &yn, &u, Some(3000.0)).unwrap();

@@ -10,7 +10,7 @@ use anyhow::Result;
 use serde_json::{json, Value};
 
 use ehva_data::{Run, TestKind};
-use ehva_estimate::runmodel::Prediction;
+use ehva_model::runmodel::Prediction;
 use ehva_report::{Axis, Cell, Color, Figure, HtmlReport, Panel, RefLine, Series, Table, Unit};
 
 use super::exec::Outcome;

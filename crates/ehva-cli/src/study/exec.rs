@@ -13,9 +13,9 @@ use rayon::prelude::*;
 
 use ehva_data::{Dataset, TestKind};
 use ehva_diagnosis::{diagnose, DiagnoseOptions, Diagnosis};
-use ehva_estimate::datafit::{self, DataFitError, DataFitOptions, DatasetFit, DatasetProblem};
-use ehva_estimate::runmodel::{self, Model, Prediction};
 use ehva_estimate::MultiStartOptions;
+use ehva_model::datafit::{self, DataFitError, DataFitOptions, DatasetFit, DatasetProblem};
+use ehva_model::runmodel::{self, Model, Prediction};
 use ehva_sim::metrics::LiftMetrics;
 use ehva_sim::{Effect, EffectSet};
 

@@ -11,9 +11,9 @@ use anyhow::Result;
 
 use ehva_data::{Edge3, InputKind, Run, TestKind};
 use ehva_diagnosis::Diagnosis;
-use ehva_estimate::datafit::DatasetFit;
-use ehva_estimate::runmodel::Prediction;
 use ehva_estimate::FitResult;
+use ehva_model::datafit::DatasetFit;
+use ehva_model::runmodel::Prediction;
 use ehva_report::{
     self as rep, Axis, Candidate, CandidateRanking, Color, CorrelationMatrix, Figure,
     FlowCharacteristics, FlowCurve, InputSignal, KinematicTrace, LegendEntry, LiftCase,

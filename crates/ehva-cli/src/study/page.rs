@@ -9,8 +9,8 @@ use serde_json::{json, Value};
 
 use ehva_data::Dataset;
 use ehva_diagnosis::{Diagnosis, ModelReport};
-use ehva_estimate::datafit::output;
 use ehva_estimate::fit::Side;
+use ehva_model::datafit::output;
 use ehva_report::ticks::format_sig;
 use ehva_report::{Cell, HtmlReport, ParameterRow, Table};
 use ehva_sim::Params;
@@ -162,7 +162,7 @@ fn param_rows(f: &FitOutcome, profiled: bool) -> Vec<ParameterRow> {
 
 fn view<'a>(
     ds: &'a Dataset,
-    preds: Vec<Option<&'a ehva_estimate::runmodel::Prediction>>,
+    preds: Vec<Option<&'a ehva_model::runmodel::Prediction>>,
     effects: ehva_sim::EffectSet,
     st: &'a Stage,
 ) -> View<'a> {
@@ -654,7 +654,7 @@ fn simulate_section(r: &mut HtmlReport, st: &Stage, s: &SimOutcome) -> Result<()
 fn sim_records(s: &SimOutcome) -> BTreeMap<String, figs::Records> {
     let mut out: BTreeMap<String, figs::Records> = BTreeMap::new();
     for (run, pred) in s.ds.runs.iter().zip(&s.preds) {
-        for ch in ehva_estimate::runmodel::fitted_channels(run) {
+        for ch in ehva_model::runmodel::fitted_channels(run) {
             let (Some(y), Some(m)) = (run.table.get(ch), pred.channel(ch)) else {
                 continue;
             };

@@ -10,7 +10,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use ehva_data::{Dataset, DeviceKind};
-use ehva_estimate::runmodel::fitted_channels;
+use ehva_model::runmodel::fitted_channels;
 use ehva_sim::{Effect, Params};
 
 /// The format tag of a study file.
@@ -1059,7 +1059,7 @@ impl Study {
             let has = |r: &str| ds.runs.iter().any(|x| x.id == r);
             for (j, e) in st.effects.iter().enumerate() {
                 let e = Effect::from_name(e).expect("checked on parse");
-                if !ehva_estimate::runmodel::effect_applies(e, ds.device.kind) {
+                if !ehva_model::runmodel::effect_applies(e, ds.device.kind) {
                     return Err(self.stage_err(
                         st,
                         &format!("effects[{j}]"),

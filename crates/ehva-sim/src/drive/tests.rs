@@ -1041,7 +1041,7 @@ fn noisy_measured_input_is_followed_without_stalling() {
     // +-20 mV of amplifier noise on every row: not treated as corners, no step explosion
     let p = Params::default();
     let (t, u) = bench_input(MODE_B);
-    let mut rng = crate::rng::Rng::seed(11);
+    let mut rng = ehva_estimate::rng::Rng::seed(11);
     let un: Vec<f64> = u.iter().map(|&u| u + rng.range(-0.02, 0.02)).collect();
     let c = model::corners(&t, &un);
     assert!(

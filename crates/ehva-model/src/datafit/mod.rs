@@ -14,7 +14,7 @@
 //!   parameters before the run's own settings (`spring_preload_N`, `[run.params]`), which is
 //!   why [`setup::param_set`] refuses a shared free symbol a run sets itself; a per-run value
 //!   is applied after them.
-//! * **Solver and uncertainty**: [`crate::fit()`] (bounded LM, multi-start, covariance, profile
+//! * **Solver and uncertainty**: [`ehva_estimate::fit()`] (bounded LM, multi-start, covariance, profile
 //!   likelihood, flags). Simulation of a residual vector runs the training runs in parallel
 //!   (rayon), inside the parallel Jacobian columns and multi-start runs.
 //! * **Result** ([`DatasetFit`]): the core [`FitResult`], per-run/channel residuals in SI for
@@ -38,12 +38,14 @@ use ehva_sim::Params;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::error::{EvalError, FitError};
-use crate::fit::{fit_with_progress, FitOptions, FitResult, Phase, Progress};
-use crate::params::ParamSet;
-use crate::problem::{Block, Problem};
 use crate::runmodel::{fitted_channels, predict, run_params, Model, ModelError, Prediction};
-use crate::stats::{aic, bic, effective_sample_size, gaussian_loglik, lag1_autocorrelation};
+use ehva_estimate::error::{EvalError, FitError};
+use ehva_estimate::fit::{fit_with_progress, FitOptions, FitResult, Phase, Progress};
+use ehva_estimate::params::ParamSet;
+use ehva_estimate::problem::{Block, Problem};
+use ehva_estimate::stats::{
+    aic, bic, effective_sample_size, gaussian_loglik, lag1_autocorrelation,
+};
 
 pub use setup::{
     default_bounds, default_free, free_symbols, param_set, SetupError, DEFAULT_BOUNDS,
@@ -309,7 +311,7 @@ impl DataFitOptions {
     ///   steps err by ~2 %;
     /// * forward differences inside LM iterations (half the simulations; the Jacobian at the
     ///   optimum, which sets the covariance, stays central);
-    /// * `ftol = 1e-6`: with the Gauss-Newton-gain condition of [`crate::lm`] the optimum is
+    /// * `ftol = 1e-6`: with the Gauss-Newton-gain condition of [`ehva_estimate::lm`] the optimum is
     ///   then within ~1e-5 of the cost of the minimum by the linear model; measured on
     ///   bench-lift with `supply_dynamics` (s^2 ~ 1, profile threshold ~4.3), `ftol = 1e-7`
     ///   lowered the cost by only 0.02 more at twice the evaluations;
@@ -330,7 +332,7 @@ impl DataFitOptions {
         if ds.runs.iter().any(|r| r.test == TestKind::LiftTrace) {
             m.sim.rtol = m.sim.rtol.min(LIFT_FIT_RTOL);
             opts.fit.lm.fd.rel_step = Some(LIFT_FIT_REL_STEP);
-            opts.fit.lm.fd.scheme = crate::fd::FdScheme::Forward;
+            opts.fit.lm.fd.scheme = ehva_estimate::fd::FdScheme::Forward;
             opts.fit.lm.max_iterations = 100;
             opts.fit.lm.ftol = 1e-6;
             opts.fit.rank_rcond = 1e-3;
@@ -384,7 +386,7 @@ pub struct RunResiduals {
 }
 
 /// Inputs and values of information criteria over the training residuals (weighted), with the
-/// formulas of [`crate::stats`]: `ln L = -(n_eff/2)(ln(2 pi S/n) + 1)`, `AIC = -2 ln L + 2k`,
+/// formulas of [`ehva_estimate::stats`]: `ln L = -(n_eff/2)(ln(2 pi S/n) + 1)`, `AIC = -2 ln L + 2k`,
 /// `BIC = -2 ln L + k ln n_eff`. Compare models on the same data with the same weights.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct InfoCriteria {
@@ -642,7 +644,7 @@ fn free_values(r: &FitResult, set: &ParamSet) -> Vec<f64> {
 
 /// The core's flags in plain words.
 pub fn explain_flags(r: &FitResult) -> Vec<String> {
-    use crate::fit::{Flag, Side};
+    use ehva_estimate::fit::{Flag, Side};
     let side = |s: &Side| if *s == Side::Lower { "lower" } else { "upper" };
     r.flags
         .iter()

@@ -33,9 +33,9 @@ use std::collections::{BTreeMap, BTreeSet};
 use ehva_data::{Dataset, DeviceKind};
 use ehva_sim::{Effect, EffectSet, Params};
 
-use crate::error::FitError;
-use crate::params::{ParamSet, ParamSpec, Scale};
 use crate::runmodel::{run_overrides, Model};
+use ehva_estimate::error::FitError;
+use ehva_estimate::params::{ParamSet, ParamSpec, Scale};
 
 /// Default bounds of one symbol.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -20,8 +20,8 @@ use ehva_sim::Params;
 use serde::Serialize;
 
 use super::{DatasetFit, InfoCriteria, SigmaMethod};
-use crate::fit::{Flag, ParamReport, SymMatrix};
-use crate::multistart::MultiStartSummary;
+use ehva_estimate::fit::{Flag, ParamReport, SymMatrix};
+use ehva_estimate::multistart::MultiStartSummary;
 
 /// One run in the JSON document.
 #[derive(Debug, Clone, Serialize)]
@@ -297,7 +297,7 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
         let note = if let Some(b) = d.at_bound {
             format!(
                 "at {} bound",
-                if b == crate::fit::Side::Lower {
+                if b == ehva_estimate::fit::Side::Lower {
                     "lower"
                 } else {
                     "upper"

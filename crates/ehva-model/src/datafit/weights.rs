@@ -2,7 +2,7 @@
 //! (`y_m` in metres, `pA_Pa` in pascals, `q_m3s`, `pl_Pa`) combine in one cost.
 //!
 //! **Method** ([`estimate_sigma`]), before any fit, from the measured column alone:
-//! 1. `sigma_d` = [`crate::noise::sigma_from_differences`]: the MAD of the second differences
+//! 1. `sigma_d` = [`ehva_estimate::noise::sigma_from_differences`]: the MAD of the second differences
 //!    divided by `sqrt 6`. Why: the residual weights must be the measurement noise, not the
 //!    signal, and no model is available yet; a signal that is smooth on the sample scale
 //!    cancels in second differences while white noise does not, and the MAD ignores the few
@@ -31,8 +31,8 @@ use std::collections::BTreeMap;
 use ehva_data::Dataset;
 use serde::Serialize;
 
-use crate::noise::{sigma_from_differences, sigma_from_residuals};
 use crate::runmodel::fitted_channels;
+use ehva_estimate::noise::{sigma_from_differences, sigma_from_residuals};
 
 /// How a channel's sigma was obtained.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -188,7 +188,7 @@ pub fn sigma_from_fit(residuals: &[f64], n_params: f64, previous: ChannelNoise) 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ehva_sim::rng::Rng;
+    use ehva_estimate::rng::Rng;
 
     #[test]
     fn quantised_lift_like_signal_gets_a_sensible_sigma() {

@@ -13,7 +13,7 @@
 //! Run from the workspace root: `cargo run --release -p ehva-estimate --example seed001_double`.
 
 use ehva_data::{Column, DeviceKind};
-use ehva_estimate::runmodel::{device_params, predict, run_params, Model, Prediction};
+use ehva_model::runmodel::{device_params, predict, run_params, Model, Prediction};
 use ehva_sim::metrics::LiftMetrics;
 use ehva_sim::{EffectSet, Params};
 

@@ -2,9 +2,9 @@
 //! Gaussian noise, fitted back.
 
 use super::*;
-use crate::multistart::MultiStartOptions;
 use ehva_data::{Column, Device, DeviceKind, Edge3, Meta, Run, Table, TestKind};
-use ehva_sim::rng::Rng;
+use ehva_estimate::multistart::MultiStartOptions;
+use ehva_estimate::rng::Rng;
 use ehva_sim::EffectSet;
 use std::collections::BTreeSet;
 
@@ -221,7 +221,7 @@ fn default_free_sets_bounds_and_start_values() {
     let model = Model::new(Params::default(), eff);
     let set = param_set(&model, &ds, &f, &[], &[0, 1], &BTreeMap::new()).unwrap();
     let cr = set.get("c_r").unwrap();
-    assert_eq!(cr.scale, crate::Scale::Log);
+    assert_eq!(cr.scale, ehva_estimate::Scale::Log);
     assert!((cr.value - (1e-7f64 * 2e-5).sqrt()).abs() < 1e-15);
     assert_eq!(set.get("x0S").unwrap().value, Params::default().x0S);
     for s in DEFAULT_BOUNDS {
@@ -231,7 +231,7 @@ fn default_free_sets_bounds_and_start_values() {
             s.symbol
         );
         assert!(
-            s.scale == crate::Scale::Linear || s.lower > 0.0,
+            s.scale == ehva_estimate::Scale::Linear || s.lower > 0.0,
             "{}",
             s.symbol
         );
@@ -334,7 +334,7 @@ fn non_identifiable_parameters_are_flagged_not_given_errors() {
         .flags
         .iter()
         .filter_map(|f| match f {
-            crate::fit::Flag::SingularDirection { symbols, .. } => Some(symbols),
+            ehva_estimate::fit::Flag::SingularDirection { symbols, .. } => Some(symbols),
             _ => None,
         })
         .collect();
