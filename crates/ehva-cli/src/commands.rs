@@ -8,17 +8,15 @@ use serde_json::{json, Value};
 use ehva_data::{Column, Dataset, Table};
 use ehva_model::runmodel::{self, Model, Prediction};
 use ehva_sim::metrics::LiftMetrics;
-use ehva_sim::{Domain, Effect, EffectSet, Params, ServovalveModel};
+use ehva_sim::{Domain, Effect, Params, ServovalveModel};
 
-use crate::{paramfile, InputError, ModelArgs, SimulateArgs};
+use ehva_model::builder::{self, ModelSpec, ServovalveChoice};
+
+use crate::{InputError, ModelArgs, SimulateArgs};
 
 /// Loads a dataset, checking `[device]` symbols against MODEL.md section 5.
 pub fn load_dataset(dir: &Path) -> Result<(Dataset, ehva_data::LoadReport)> {
-    let known = |s: &str| Params::is_symbol(s);
-    let opts = ehva_data::LoadOptions {
-        known_param: Some(&known),
-    };
-    Ok(ehva_data::load_with(dir, &opts)?)
+    Ok(builder::load_dataset(dir)?)
 }
 
 pub fn validate(dir: &Path) -> Result<i32> {
@@ -57,79 +55,21 @@ pub fn apply_fix_file(
     model: &mut Model,
     notes: &mut Vec<String>,
 ) -> Result<std::collections::BTreeMap<String, f64>> {
-    let Some(path) = path else {
-        return Ok(Default::default());
-    };
-    let f = paramfile::read(path)?;
-    for (k, v) in &f {
-        if let Some(dv) = ds.device.params.get(k) {
-            if dv != v {
-                notes.push(format!(
-                    "{}: `{k}` = {v} overrides the dataset's [device] value {dv}",
-                    path.display()
-                ));
-            }
-        }
-    }
-    paramfile::apply(&mut model.params, &f);
-    Ok(f)
+    Ok(builder::apply_fix_file(path, ds, model, notes)?)
 }
 
-/// The model of `--params/--effects/--servovalve/--rtol` for a dataset: workbench defaults,
-/// then the dataset's `[device]` (known values), then the parameter file.
+/// The model of `--params/--effects/--servovalve/--rtol` for a dataset (the model layer's
+/// builder: workbench defaults, then the dataset's `[device]`, then the parameter file).
 pub fn build_model(args: &ModelArgs, ds: &Dataset) -> Result<(Model, Vec<String>)> {
-    let effects = EffectSet::parse_list(&args.effects)?;
-    for e in effects.iter() {
-        if !runmodel::effect_applies(e, ds.device.kind) {
-            return Err(InputError(format!(
-                "effect `{e}` does not apply to a {} dataset (it is a {} effect; see `ehva effects`)",
-                ds.device.kind,
-                runmodel::foreign_domain(e)
-            ))
-            .into());
-        }
-    }
-    let mut params = runmodel::device_params(ds, &Params::default())?;
-    let mut notes = Vec::new();
-    if let Some(path) = &args.params {
-        let pairs = paramfile::read(path)?;
-        for (k, v) in &pairs {
-            if let Some(dv) = ds.device.params.get(k) {
-                if dv != v {
-                    notes.push(format!(
-                        "{}: `{k}` = {v} overrides the dataset's [device] value {dv}",
-                        path.display()
-                    ));
-                }
-            }
-        }
-        paramfile::apply(&mut params, &pairs);
-    }
-    if !(args.rtol > 0.0 && args.rtol < 0.1) {
-        return Err(InputError(format!("--rtol {} must lie in (0, 0.1)", args.rtol)).into());
-    }
-    let mut model = Model::new(params, effects);
-    model.servovalve = match args.servovalve.as_str() {
-        "two-stage" => ServovalveModel::TwoStage,
-        "flapper-nozzle" => ServovalveModel::FlapperNozzle,
-        "auto" => pilot_model(ds)?,
-        _ => ServovalveModel::Reduced,
+    let servovalve = ServovalveChoice::from_name(&args.servovalve)
+        .ok_or_else(|| InputError(format!("--servovalve `{}` is unknown", args.servovalve)))?;
+    let spec = ModelSpec {
+        params_file: args.params.as_deref(),
+        effects: &args.effects,
+        servovalve,
+        rtol: args.rtol,
     };
-    model.sim.rtol = args.rtol;
-    Ok((model, notes))
-}
-
-/// The servovalve model a dataset's `[device] pilot_model` names (MODEL.md 1.4); `reduced`
-/// without one.
-fn pilot_model(ds: &Dataset) -> Result<ServovalveModel> {
-    match ds.device.pilot_model.as_deref() {
-        None => Ok(ServovalveModel::Reduced),
-        Some("flapper_nozzle_seed003") => Ok(ServovalveModel::FlapperNozzle),
-        Some(other) => Err(InputError(format!(
-            "[device] pilot_model = `{other}` is unknown (known: flapper_nozzle_seed003)"
-        ))
-        .into()),
-    }
+    Ok(builder::build(&spec, ds)?)
 }
 
 /// Columns of a run that drive the model (copied to a simulated dataset), unless the test

@@ -9,7 +9,7 @@ mod design_cmd;
 mod diagnose_cmd;
 mod fit_cmd;
 pub mod outdir;
-pub mod paramfile;
+pub use ehva_model::paramfile;
 pub mod progress;
 pub mod study;
 
@@ -199,6 +199,7 @@ fn exit_code(e: &anyhow::Error) -> i32 {
         if cause.is::<InputError>()
             || cause.is::<ehva_data::DataError>()
             || cause.is::<paramfile::ParamFileError>()
+            || cause.is::<ehva_model::builder::BuildError>()
             || cause.is::<ehva_sim::SimError>()
                 && !matches!(
                     cause.downcast_ref::<ehva_sim::SimError>(),

@@ -11,6 +11,11 @@
 //!   ([`datafit::DatasetProblem`]), noise weights, default free sets and the bound tables per
 //!   device kind, held-out evaluation, and the JSON / parameter-file / report forms a fit is
 //!   written in.
+//! * [`builder`]: the model of a dataset and the caller's choices (defaults, then `[device]`,
+//!   then a parameter file), the one path every command and study stage takes.
+//! * [`paramfile`]: the one reader and writer of flat parameter files.
 
+pub mod builder;
 pub mod datafit;
+pub mod paramfile;
 pub mod runmodel;

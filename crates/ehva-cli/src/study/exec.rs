@@ -20,7 +20,9 @@ use ehva_sim::metrics::LiftMetrics;
 use ehva_sim::{Effect, EffectSet};
 
 use super::spec::{Stage, StageKind, Study, StudyError};
-use crate::{commands, InputError, ModelArgs};
+use ehva_model::builder::{self, ModelSpec, ServovalveChoice};
+
+use crate::{commands, InputError};
 
 /// What the stages are run for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -163,16 +165,25 @@ fn stage_model(
     ds: &Dataset,
     done: &[(String, Outcome)],
 ) -> Result<StageModel> {
-    let args = ModelArgs {
-        params: None,
-        effects: st.effects.join(","),
-        servovalve: st.servovalve.clone(),
+    let effects = st.effects.join(",");
+    let spec = ModelSpec {
+        params_file: None,
+        effects: &effects,
+        // the study parser admits only the builder's names
+        servovalve: ServovalveChoice::from_name(&st.servovalve)
+            .ok_or_else(|| stage_err(study, st, "servovalve", "unknown servovalve model"))?,
         rtol: st
             .rtol
             .unwrap_or(ehva_sim::drive::SimOptions::default().rtol),
     };
-    let (mut model, _) = commands::build_model(&args, ds)
-        .map_err(|e| stage_err(study, st, "effects", crate::error_text(&e)))?;
+    let (mut model, _) = builder::build(&spec, ds).map_err(|e| {
+        stage_err(
+            study,
+            st,
+            "effects",
+            crate::error_text(&anyhow::Error::from(e)),
+        )
+    })?;
     for (k, v) in &st.params {
         model
             .params

@@ -1,5 +1,7 @@
 //! Parameter files: flat TOML, `symbol = value`, SI units (MODEL.md section 5 symbols).
-//! Tables (`[stderr]`, `[ci95]`, ...) written by `ehva fit` are ignored on read.
+//! Tables (`[stderr]`, `[ci95]`, ...) written by `ehva fit` are ignored on read. The one
+//! reader and writer of parameter files: `ehva fit --out`, `diagnose --out`, the studies and
+//! `--params`/`--fix` all go through it.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -100,19 +102,21 @@ pub fn format(pairs: &BTreeMap<String, f64>, header: &str) -> String {
     }
     for (k, v) in pairs {
         let unit = Params::unit(k).unwrap_or("");
-        if v.is_infinite() {
-            s.push_str(&format!("{k} = \"inf\"  # {unit}\n"));
-        } else {
-            s.push_str(&format!("{k} = {}  # {unit}\n", fmt_f64(*v)));
-        }
+        s.push_str(&format!("{k} = {}  # {unit}\n", fmt_f64(*v)));
     }
     s
 }
 
-/// Shortest round-trip form that TOML reads as a float.
+/// A value as every parameter file writes it: the shortest round-trip form that TOML reads as
+/// a float; an infinite value (a rigid seat, `k_st`) as the string `"inf"`, which [`parse`]
+/// reads back (`"-inf"` is written for completeness and refused on read, like every
+/// non-finite value but `k_st = inf`).
 pub fn fmt_f64(v: f64) -> String {
+    if v.is_infinite() {
+        return if v > 0.0 { "\"inf\"" } else { "\"-inf\"" }.into();
+    }
     let s = format!("{v:?}");
-    if s.contains(['.', 'e', 'E']) || s.contains("inf") || s.contains("NaN") {
+    if s.contains(['.', 'e', 'E']) || s.contains("NaN") {
         s
     } else {
         format!("{s}.0")
