@@ -3,14 +3,12 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use serde_json::{json, Value};
 
-use ehva_data::{Column, Dataset, Table};
-use ehva_model::runmodel::{self, Model, Prediction};
-use ehva_sim::metrics::LiftMetrics;
-use ehva_sim::{Domain, Effect, Params, ServovalveModel};
-
+use ehva_data::Dataset;
 use ehva_model::builder::{self, ModelSpec, ServovalveChoice};
+use ehva_model::runmodel::{self, Model, Prediction};
+use ehva_sim::{Domain, Effect, Params};
+use ehva_study::simulate;
 
 use crate::{InputError, ModelArgs, SimulateArgs};
 
@@ -58,6 +56,39 @@ pub fn apply_fix_file(
     Ok(builder::apply_fix_file(path, ds, model, notes)?)
 }
 
+/// A measured dataset with its base model, the `--fix` values and the notes: what `fit` and
+/// `diagnose` start from. `what` names the work an inputs-only dataset cannot have.
+pub struct Measured {
+    pub ds: Dataset,
+    pub model: Model,
+    pub fixed: std::collections::BTreeMap<String, f64>,
+    pub notes: Vec<String>,
+}
+
+pub fn measured(
+    dir: &Path,
+    what: &str,
+    model_args: &ModelArgs,
+    fix: Option<&Path>,
+) -> Result<Measured> {
+    let (ds, _) = load_dataset(dir)?;
+    if ds.meta.inputs_only() {
+        return Err(InputError(format!(
+            "{}: an inputs-only dataset has no measurements to {what}",
+            dir.display()
+        ))
+        .into());
+    }
+    let (mut model, mut notes) = build_model(model_args, &ds)?;
+    let fixed = apply_fix_file(fix, &ds, &mut model, &mut notes)?;
+    Ok(Measured {
+        ds,
+        model,
+        fixed,
+        notes,
+    })
+}
+
 /// The model of `--params/--effects/--servovalve/--rtol` for a dataset (the model layer's
 /// builder: workbench defaults, then the dataset's `[device]`, then the parameter file).
 pub fn build_model(args: &ModelArgs, ds: &Dataset) -> Result<(Model, Vec<String>)> {
@@ -70,103 +101,6 @@ pub fn build_model(args: &ModelArgs, ds: &Dataset) -> Result<(Model, Vec<String>
         rtol: args.rtol,
     };
     Ok(builder::build(&spec, ds)?)
-}
-
-/// Columns of a run that drive the model (copied to a simulated dataset), unless the test
-/// predicts them (the ER valve's tests drive with `q_m3s`, `e_kVmm` or `pd_Pa`).
-const INPUT_COLUMNS: &[&str] = &[
-    "sample", "t_s", "u_V", "i_A", "dp_Pa", "pcyl_Pa", "pS_Pa", "f_Hz", "q_m3s", "e_kVmm", "pd_Pa",
-];
-
-/// The simulated twin of a dataset: the runs' input columns plus the simulated channels.
-pub fn simulated_dataset(ds: &Dataset, preds: &[Prediction], source: &str) -> Dataset {
-    let mut out = ds.clone();
-    out.meta.synthetic = true;
-    out.meta.source = Some(source.to_string());
-    out.meta.title = Some(format!(
-        "Simulated: {}",
-        ds.meta.title.as_deref().unwrap_or(&ds.meta.name)
-    ));
-    for (run, pred) in out.runs.iter_mut().zip(preds) {
-        let input_col = run.input().map(|(k, _)| k.column());
-        let mut table = Table::new();
-        let predicted = runmodel::model_channels(run.test);
-        for c in INPUT_COLUMNS.iter().filter(|c| !predicted.contains(c)) {
-            if let Some(v) = run.table.get(c) {
-                table.columns.push(Column::new(*c, v.to_vec()));
-            }
-        }
-        for c in runmodel::model_channels(run.test) {
-            if Some(*c) == input_col {
-                continue;
-            }
-            if let Some(v) = pred.channel(c) {
-                table.columns.push(Column::new(*c, v.to_vec()));
-            }
-        }
-        run.table = table;
-    }
-    out
-}
-
-/// Dotted metric names (`step.q_m3s.max`) as nested JSON objects.
-fn nested_metrics(metrics: &std::collections::BTreeMap<String, f64>) -> Value {
-    let mut root = serde_json::Map::new();
-    for (key, v) in metrics {
-        let mut parts: Vec<&str> = key.split('.').collect();
-        let last = parts.pop().unwrap_or_default();
-        let mut node = Some(&mut root);
-        for part in parts {
-            node = node.and_then(|n| {
-                n.entry(part.to_string())
-                    .or_insert_with(|| json!({}))
-                    .as_object_mut()
-            });
-        }
-        if let Some(n) = node {
-            n.insert(last.to_string(), json!(v));
-        }
-    }
-    Value::Object(root)
-}
-
-/// Per-run metrics for `metrics.json`.
-fn run_metrics(ds: &Dataset, preds: &[Prediction], rpm_default: Option<f64>) -> Result<Value> {
-    let mut runs = serde_json::Map::new();
-    for (run, pred) in ds.runs.iter().zip(preds) {
-        let Prediction::Lift(out) = pred else {
-            if let Prediction::Traces(t) = pred {
-                if !t.metrics.is_empty() {
-                    runs.insert(run.id.clone(), nested_metrics(&t.metrics));
-                }
-            }
-            continue;
-        };
-        let (_, input) = run.input().context("lift run without input")?;
-        let rpm = run.condition("engine_speed_rpm").or(rpm_default);
-        let m = LiftMetrics::from_output(out, input, rpm)?;
-        let events: Vec<Value> = out
-            .events
-            .iter()
-            .map(|e| json!({"t_s": e.t_s, "kind": format!("{:?}", e.kind), "velocity_m_s": e.velocity_m_s}))
-            .collect();
-        runs.insert(
-            run.id.clone(),
-            json!({
-                "opening_delay_s": m.opening_delay_s,
-                "opening_time_s": m.opening_time_s,
-                "closing_time_s": m.closing_time_s,
-                "seating_velocity_m_s": m.seating_velocity_m_s,
-                "max_lift_m": m.max_lift_m,
-                "angle_cross_section_deg_mm": m.angle_cross_section_deg_mm,
-                "engine_speed_rpm": rpm,
-                "events": events,
-                "solver": {"steps": out.stats.steps, "rejected": out.stats.rejected,
-                           "rhs_evals": out.stats.rhs_evals, "jacobians": out.stats.jacobians},
-            }),
-        );
-    }
-    Ok(Value::Object(runs))
 }
 
 fn fmt_opt(v: Option<f64>, scale: f64, prec: usize) -> String {
@@ -191,30 +125,8 @@ pub fn simulate(a: &SimulateArgs) -> Result<i32> {
     let progress = crate::progress::Progress::new("simulate", ds.runs.len(), false);
     let preds = runmodel::predict_dataset_with(&model, &ds, &|| progress.inc(1))?;
     progress.finish();
-    let source = format!(
-        "ehva simulate of dataset `{}` ({} runs){}",
-        ds.meta.name,
-        ds.runs.len(),
-        if model.servovalve == ServovalveModel::TwoStage {
-            ", two-stage servovalve"
-        } else {
-            ""
-        }
-    );
-    let sim = simulated_dataset(&ds, &preds, &source);
-    let metrics = json!({
-        "dataset": ds.meta.name,
-        "effects": model.effects.iter().map(|e| e.name()).collect::<Vec<_>>(),
-        "runs": run_metrics(&ds, &preds, a.engine_speed_rpm)?,
-    });
-    crate::outdir::write_atomically(&a.out, |dir| {
-        ehva_data::write(&sim, dir)?;
-        std::fs::write(
-            dir.join("metrics.json"),
-            serde_json::to_string_pretty(&metrics)? + "\n",
-        )?;
-        Ok(())
-    })?;
+    let sim = simulate::simulation(&ds, &model, &preds, a.engine_speed_rpm)?;
+    sim.write(&a.out)?;
     // Readable summary on stdout.
     println!(
         "simulated {} runs of {} -> {}",
@@ -222,7 +134,7 @@ pub fn simulate(a: &SimulateArgs) -> Result<i32> {
         ds.meta.name,
         a.out.display()
     );
-    let runs = metrics["runs"].as_object().cloned().unwrap_or_default();
+    let runs = sim.metrics["runs"].as_object().cloned().unwrap_or_default();
     if runs.values().any(|m| m.get("opening_delay_s").is_some()) {
         println!(
             "{:<22} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9}",

@@ -1,19 +1,20 @@
 //! `ehva fit`: estimate unknown coefficients of a dataset with honest uncertainty.
 //!
-//! The work is `ehva_model::datafit` (problem, weights, default free sets and bounds, the
-//! result and its JSON / TOML forms); this file parses options, shows progress and writes.
+//! The work is `ehva_study::fit` on `ehva_model::datafit`; this file parses options, shows
+//! progress, prints the report and hands the files to write on.
 
-use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Args;
 
-use ehva_estimate::MultiStartOptions;
-use ehva_model::datafit::{self, output, DataFitError, DataFitOptions};
+use ehva_model::datafit::output;
+use ehva_study::fit::{self, FitRequest};
+use ehva_study::outdir;
 
-use crate::{commands, outdir, InputError, ModelArgs};
+use crate::progress::Reporter;
+use crate::{commands, InputError, ModelArgs};
 
 #[derive(Args, Debug)]
 pub struct FitArgs {
@@ -120,142 +121,48 @@ fn number(s: &str, what: &str) -> Result<f64> {
         .ok_or_else(|| bad(format!("{what}: `{s}` is not a finite number")))
 }
 
-fn fit_error(e: DataFitError) -> anyhow::Error {
-    if e.is_bad_input() {
-        bad(e.to_string())
-    } else {
-        anyhow::Error::new(e).context("fit failed")
-    }
-}
-
-pub fn fit(a: &FitArgs) -> Result<i32> {
-    let (ds, _) = commands::load_dataset(&a.dir)?;
-    if ds.meta.inputs_only() {
-        return Err(bad(format!(
-            "{}: an inputs-only dataset has no measurements to fit",
-            a.dir.display()
-        )));
-    }
-    let model_args = ModelArgs {
-        params: a.params.clone(),
-        effects: a.effects.clone(),
-        servovalve: a.servovalve.clone(),
-        rtol: a
-            .rtol
-            .unwrap_or(ehva_sim::drive::SimOptions::default().rtol),
-    };
-    let (mut model, mut notes) = commands::build_model(&model_args, &ds)?;
-    let fixed = commands::apply_fix_file(a.fix.as_deref(), &ds, &mut model, &mut notes)?;
-    let fixed_set: BTreeSet<String> = fixed.keys().cloned().collect();
-
-    // training runs
-    let training: Vec<usize> = match &a.runs {
-        None => (0..ds.runs.len()).collect(),
-        Some(ids) => {
-            let mut out = Vec::new();
-            for id in list(ids) {
-                let i = ds.runs.iter().position(|r| r.id == id).ok_or_else(|| {
-                    bad(format!(
-                        "--runs: no run `{id}` in {} (runs: {})",
-                        ds.meta.name,
-                        ds.run_ids()
-                    ))
-                })?;
-                out.push(i);
-            }
-            if out.is_empty() {
-                return Err(bad("--runs: no run given".into()));
-            }
-            out.sort_unstable();
-            out.dedup();
-            out
-        }
-    };
-
-    // free set, bounds, per-run
-    let explicit = a.free.as_deref().map(list);
-    let per_run = list(&a.per_run);
-    for s in &per_run {
-        if fixed_set.contains(s) {
-            return Err(bad(datafit::SetupError::FreeAndFixed(s.clone()).to_string()));
-        }
-    }
-    let mut free = datafit::free_symbols(&ds, explicit.as_deref(), model.effects, &fixed_set)
-        .map_err(|e| bad(e.to_string()))?;
-    for s in &per_run {
-        if !free.contains(s) {
-            free.push(s.clone());
-        }
-    }
-    for s in &free {
-        if ds.device.params.contains_key(s) && explicit.as_ref().is_some_and(|l| l.contains(s)) {
-            notes.push(format!(
-                "`{s}` is given in the dataset's [device] table; fitted instead (starting there)"
-            ));
-        }
-    }
-    let mut bounds = BTreeMap::new();
+/// The options of `a` as a fit request (strings parsed, values checked by `ehva-study`).
+fn request(a: &FitArgs) -> Result<FitRequest> {
+    let mut bounds = Vec::new();
     for (k, v) in pairs(&a.bounds, "bounds")? {
         let (lo, hi) = v
             .split_once(':')
             .ok_or_else(|| bad(format!("--bounds {k}={v}: expected lower:upper")))?;
-        let (lo, hi) = (
-            number(lo, &format!("--bounds {k}"))?,
-            number(hi, &format!("--bounds {k}"))?,
-        );
-        if lo >= hi {
-            return Err(bad(format!(
-                "--bounds {k}: lower {lo} must be below upper {hi}"
-            )));
-        }
-        if !datafit::setup::is_symbol(&k) {
-            return Err(bad(datafit::SetupError::UnknownSymbol(k).to_string()));
-        }
-        bounds.insert(k, (lo, hi));
+        let what = format!("--bounds {k}");
+        bounds.push((k, (number(lo, &what)?, number(hi, &what)?)));
     }
-    let set = datafit::param_set(&model, &ds, &free, &per_run, &training, &bounds)
-        .map_err(|e| bad(e.to_string()))?;
-
-    // options
-    let (mut opts, tuned) = DataFitOptions::for_dataset(&ds, &model);
-    model = tuned;
-    if let Some(r) = a.rtol {
-        if !(r > 0.0 && r < 0.1) {
-            return Err(bad(format!("--rtol {r} must lie in (0, 0.1)")));
-        }
-        model.sim.rtol = r;
-    }
-    let is_lift = ds
-        .runs
-        .iter()
-        .any(|r| r.test == ehva_data::TestKind::LiftTrace);
-    let starts = a.starts.unwrap_or(if is_lift { 2 } else { 16 });
-    opts.fit.multistart = (starts > 0).then_some(MultiStartOptions {
-        n_starts: starts,
-        seed: a.seed,
-        ..MultiStartOptions::default()
-    });
-    opts.fit.profile.enabled = !a.no_profile;
-    if let Some(t) = a.threads {
-        if t == 0 {
-            return Err(bad("--threads must be at least 1".into()));
-        }
-        opts.fit.threads = Some(t);
-    }
-    if let Some(m) = a.max_iterations {
-        if m == 0 {
-            return Err(bad("--max-iterations must be at least 1".into()));
-        }
-        opts.fit.lm.max_iterations = m;
-    }
-    opts.reweight = a.reweight;
+    let mut sigma = Vec::new();
     for (k, v) in pairs(&a.sigma, "sigma")? {
         let s = number(&v, &format!("--sigma {k}"))?;
-        if s <= 0.0 {
-            return Err(bad(format!("--sigma {k}: must be positive")));
-        }
-        opts.sigma.insert(k, s);
+        sigma.push((k, s));
     }
+    Ok(FitRequest {
+        free: a.free.as_deref().map(list),
+        per_run: list(&a.per_run),
+        bounds,
+        sigma,
+        runs: a.runs.as_deref().map(list),
+        starts: a.starts,
+        seed: a.seed,
+        profile: !a.no_profile,
+        max_iterations: a.max_iterations,
+        threads: a.threads,
+        reweight: a.reweight,
+        rtol: a.rtol,
+    })
+}
+
+pub fn fit(a: &FitArgs) -> Result<i32> {
+    let model_args =
+        ModelArgs::with_rtol(a.params.clone(), a.effects.clone(), &a.servovalve, a.rtol);
+    let commands::Measured {
+        ds,
+        model,
+        fixed,
+        mut notes,
+    } = commands::measured(&a.dir, "fit", &model_args, a.fix.as_deref())?;
+    let req = request(a)?;
+    let prepared = fit::prepare(&ds, &model, &fixed, &req, &mut notes)?;
     for n in &notes {
         eprintln!("note: {n}");
     }
@@ -263,18 +170,13 @@ pub fn fit(a: &FitArgs) -> Result<i32> {
         eprintln!(
             "fitting {} ({} training runs): free {}",
             ds.meta.name,
-            training.len(),
-            set.free_keys().join(", ")
+            prepared.training.len(),
+            prepared.set.free_keys().join(", ")
         );
     }
-
-    let bars = crate::progress::PhaseBars::new("fit", a.quiet);
     let t0 = Instant::now();
-    let result = datafit::fit_dataset(&model, &ds, &set, &training, &opts, &|p| bars.update(p));
-    bars.finish();
-    let fit = result.map_err(fit_error)?;
+    let fit = fit::run(&ds, &prepared, "fit", &Reporter::new(a.quiet))?;
     let elapsed = t0.elapsed().as_secs_f64();
-
     print!("{}", output::report_text(&fit, &fixed));
     if !a.quiet {
         eprintln!("elapsed {elapsed:.2} s");
@@ -283,23 +185,11 @@ pub fn fit(a: &FitArgs) -> Result<i32> {
         eprintln!("error: the fit did not converge ({}); nothing written (try --max-iterations, other start values or fewer free parameters)", fit.result.status);
         return Ok(1);
     }
-    let header = format!(
-        "ehva fit of dataset `{}` ({}), effects: {}\nfree: {}; cost {:.6e}, n = {}, s^2 = {:.4}\nflat keys: fitted values and the fixed ones passed in; tables are ignored on read",
-        fit.dataset,
-        fit.kind,
-        if fit.effects.is_empty() { "none".to_string() } else { fit.effects.join(",") },
-        fit.result.free.join(", "),
-        fit.result.cost,
-        fit.result.n_data,
-        fit.result.s2
-    );
-    let toml_text = output::param_toml(&fit, &fixed, &header);
-    let json_text = serde_json::to_string_pretty(&output::fit_json(&fit, &fixed))? + "\n";
     if let Some(p) = &a.out {
-        write(p, toml_text.as_bytes())?;
+        write(p, fit::param_file(&fit, &fixed).as_bytes())?;
     }
     if let Some(p) = &a.json {
-        write(p, json_text.as_bytes())?;
+        write(p, fit::json_text(&fit, &fixed)?.as_bytes())?;
     }
     Ok(0)
 }

@@ -1,5 +1,10 @@
 //! The `ehva` command line: validate datasets, simulate the physics, fit, diagnose, report.
 //!
+//! Each subcommand parses its options, calls `ehva-study` (studies, the gate, pages, the
+//! work of simulate, fit, diagnose and design), `ehva-model` or `ehva-diagnosis`, prints,
+//! and returns; `exit_code` maps every error to an exit code in one place. Progress is
+//! drawn by [`progress`], which implements `ehva_study::Progress`.
+//!
 //! Exit codes: 0 success, 1 a failed computation or a residual gate that did not pass,
 //! 2 bad input (a dataset, parameter file or option the workbench refuses). Errors name the
 //! file, row and column where the input has them; no panic or backtrace reaches the user.
@@ -8,10 +13,9 @@ mod commands;
 mod design_cmd;
 mod diagnose_cmd;
 mod fit_cmd;
-pub mod outdir;
 pub use ehva_model::paramfile;
 pub mod progress;
-pub mod study;
+mod study_cmd;
 
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -83,14 +87,14 @@ enum Command {
     /// figures and the residual thresholds. Writes reports/<study>/ (or --out): index.html
     /// (self-contained), summary.md, the figures as .svg and results.json; prints a threshold
     /// block from the measured residual RMS. A failed run overwrites nothing.
-    Run(study::RunArgs),
+    Run(study_cmd::RunArgs),
     /// The residual gate: re-run the studies' gated fits (no profiles, no figures) and compare
     /// each residual RMS with its threshold.
     ///
     /// PATH is a folder of study files (default experiments/) or one study file. Exit 0 with
     /// one line per threshold when all hold; 1 naming study, stage, run, channel and margin
     /// when an RMS exceeds its limit; 2 for a bad study file (file and key named).
-    Check(study::CheckArgs),
+    Check(study_cmd::CheckArgs),
     /// Design the closing command that seats the valve softly within a closing-time limit.
     ///
     /// For each lift run of DIR: the recorded opening, then a piecewise-constant voltage
@@ -121,6 +125,23 @@ pub struct ModelArgs {
     /// Relative tolerance of the lift-trace integrator.
     #[arg(long, default_value_t = ehva_sim::drive::SimOptions::default().rtol)]
     pub rtol: f64,
+}
+
+impl ModelArgs {
+    /// The model options of `fit` and `diagnose`, whose `--rtol` has no default of its own.
+    pub fn with_rtol(
+        params: Option<PathBuf>,
+        effects: String,
+        servovalve: &str,
+        rtol: Option<f64>,
+    ) -> ModelArgs {
+        ModelArgs {
+            params,
+            effects,
+            servovalve: servovalve.to_string(),
+            rtol: rtol.unwrap_or(ehva_sim::drive::SimOptions::default().rtol),
+        }
+    }
 }
 
 #[derive(Args, Debug)]
@@ -162,8 +183,8 @@ where
         Command::Simulate(a) => commands::simulate(&a),
         Command::Fit(a) => fit_cmd::fit(&a),
         Command::Diagnose(a) => diagnose_cmd::run(&a),
-        Command::Run(a) => study::run(&a),
-        Command::Check(a) => study::check(&a),
+        Command::Run(a) => study_cmd::run(&a),
+        Command::Check(a) => study_cmd::check(&a),
         Command::Design(a) => design_cmd::run(&a),
         Command::Effects => commands::effects(),
         Command::Params => commands::params(),
@@ -180,22 +201,19 @@ where
 /// The error chain on one line, each cause once: library errors often repeat their source in
 /// their own message, and anyhow's `{:#}` would print it twice.
 fn error_text(e: &anyhow::Error) -> String {
-    let mut text = String::new();
-    for cause in e.chain() {
-        let c = cause.to_string();
-        if text.is_empty() {
-            text = c;
-        } else if !text.contains(&c) {
-            text.push_str(": ");
-            text.push_str(&c);
-        }
-    }
-    text
+    ehva_study::chain_text(e.as_ref())
 }
 
-/// 2 when the error chain holds a bad-input error, else 1.
-fn exit_code(e: &anyhow::Error) -> i32 {
+/// Whether the error chain holds a bad-input error (exit code 2), the one rule every
+/// command's errors go through.
+fn is_bad_input(e: &anyhow::Error) -> bool {
     for cause in e.chain() {
+        if let Some(s) = cause.downcast_ref::<ehva_study::Error>() {
+            if s.is_bad_input() {
+                return true;
+            }
+            continue;
+        }
         if cause.is::<InputError>()
             || cause.is::<ehva_data::DataError>()
             || cause.is::<paramfile::ParamFileError>()
@@ -206,11 +224,20 @@ fn exit_code(e: &anyhow::Error) -> i32 {
                     Some(ehva_sim::SimError::Integration { .. })
                 )
         {
-            return 2;
+            return true;
         }
         if let Some(m) = cause.downcast_ref::<ehva_model::runmodel::ModelError>() {
-            return if m.is_bad_input() { 2 } else { 1 };
+            return m.is_bad_input();
         }
     }
-    1
+    false
+}
+
+/// 2 for bad input, else 1.
+fn exit_code(e: &anyhow::Error) -> i32 {
+    if is_bad_input(e) {
+        2
+    } else {
+        1
+    }
 }

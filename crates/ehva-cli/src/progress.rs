@@ -1,5 +1,7 @@
 //! Progress on stderr: a redrawn bar on a terminal, a few plain lines otherwise (CI logs).
+//! [`Reporter`] shows the progress of the work in `ehva-study`.
 
+use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -146,6 +148,44 @@ impl PhaseBars {
         let mut st = self.state.lock().unwrap_or_else(|e| e.into_inner());
         if let Some((_, _, _, bar)) = st.take() {
             bar.finish();
+        }
+    }
+}
+
+/// The progress of `ehva-study`'s work on stderr: its lines as they come, each fit's
+/// phases as bars (nothing at all when quiet).
+pub struct Reporter {
+    quiet: bool,
+    bars: Mutex<BTreeMap<String, PhaseBars>>,
+}
+
+impl Reporter {
+    pub fn new(quiet: bool) -> Self {
+        Reporter {
+            quiet,
+            bars: Mutex::new(BTreeMap::new()),
+        }
+    }
+}
+
+impl ehva_study::Progress for Reporter {
+    fn line(&self, text: &str) {
+        if !self.quiet {
+            eprintln!("{text}");
+        }
+    }
+
+    fn fit(&self, label: &str, p: EstProgress) {
+        let mut bars = self.bars.lock().unwrap_or_else(|e| e.into_inner());
+        bars.entry(label.to_string())
+            .or_insert_with(|| PhaseBars::new(label, self.quiet))
+            .update(p);
+    }
+
+    fn fit_done(&self, label: &str) {
+        let mut bars = self.bars.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(b) = bars.remove(label) {
+            b.finish();
         }
     }
 }

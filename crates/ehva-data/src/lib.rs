@@ -1,6 +1,6 @@
 //! # ehva-data: the dataset layout `ehva-dataset/1`
 //!
-//! Reads, validates and writes the folders described in `DATA.md` (`/work/shared/DATA.md`):
+//! Reads, validates and writes the folders described in `DATA.md` (`../shared/DATA.md`):
 //! one `dataset.toml` and one CSV per run. Inside, everything is SI: lab units (`q_lpm`,
 //! `p_bar`, `y_mm`, ...) are converted on load and the conversions are reported
 //! ([`LoadReport`]). A bad dataset is refused with a [`DataError`] naming the file, and for

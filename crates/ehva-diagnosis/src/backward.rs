@@ -26,12 +26,12 @@ use ehva_estimate::ParamSet;
 use ehva_sim::{Effect, EffectSet};
 
 use crate::context::{n_eff, Context, Fitted, HeldOut, Layout, INITIAL_PRESSURE};
+use crate::decide::Evidence;
 use crate::report::BackwardTest;
-use crate::screen::null_on_bound;
-use crate::stats::chibar_p;
 use crate::{DiagnoseOptions, ProgressFn};
 
-/// The model at the end of forward selection, updated in place by [`eliminate`].
+/// The selected model: forward selection builds it (`step.rs`), [`eliminate`] prunes it in
+/// place.
 pub(crate) struct SelectedModel {
     /// Selected effects in order, with the per-test level each was admitted at.
     pub selected: Vec<(Effect, f64)>,
@@ -48,7 +48,7 @@ fn reduced_set(set: &ParamSet, e: Effect, keep: EffectSet) -> Option<ParamSet> {
             .any(|o| o.params().iter().any(|p| p.symbol == sym))
     };
     let own = |sym: &str| e.params().iter().any(|p| p.symbol == sym) && !others_use(sym);
-    // the initial chamber pressures are fitted only with air_entrainment (lib.rs with_nuisance)
+    // the initial chamber pressures are fitted only with air_entrainment (refit.rs with_nuisance)
     let nuisance = |sym: &str| e == Effect::AirEntrainment && sym == INITIAL_PRESSURE;
     let specs: Vec<_> = set
         .specs()
@@ -117,15 +117,13 @@ fn test_one(
     } else {
         f64::INFINITY
     };
-    let p = chibar_p(lr, k, null_on_bound(e));
-    let daic = -lr + 2.0 * k as f64;
-    let dbic = -lr + k as f64 * ne.ln();
+    let ev = Evidence::new(e, lr, k, ne);
     row.k = k;
     row.lr = Some(lr);
-    row.lrt_p = Some(p);
-    row.delta_aic = Some(daic);
-    row.delta_bic = Some(dbic);
-    row.significant = p < level && daic < 0.0 && dbic < 0.0;
+    row.lrt_p = Some(ev.p);
+    row.delta_aic = Some(ev.delta_aic);
+    row.delta_bic = Some(ev.delta_bic);
+    row.significant = ev.passes(level);
     (row, Some(reduced))
 }
 

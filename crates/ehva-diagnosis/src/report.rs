@@ -285,6 +285,11 @@ fn opt(v: Option<f64>) -> String {
     v.map(g).unwrap_or_else(|| "-".into())
 }
 
+/// One decimal, `-` when missing.
+fn f1(v: Option<f64>) -> String {
+    v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into())
+}
+
 fn pct(v: Option<f64>) -> String {
     v.map(|x| format!("{:+.1} %", 100.0 * x))
         .unwrap_or_else(|| "-".into())
@@ -303,7 +308,6 @@ fn unit(ch: &str) -> (&'static str, f64) {
 impl BackwardTest {
     /// LRT p, dAIC, dBIC and held-out gain as text.
     pub fn cells(&self) -> [String; 4] {
-        let f1 = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
         [
             self.lrt_p.map(format_p).unwrap_or_else(|| "-".into()),
             f1(self.delta_aic),
@@ -337,6 +341,30 @@ impl Diagnosis {
     /// The readable summary printed on stdout.
     pub fn summary(&self) -> String {
         let mut s = String::new();
+        self.summary_head(&mut s);
+        self.summary_baseline(&mut s);
+        for st in &self.steps {
+            summary_step(&mut s, st);
+        }
+        self.summary_backward(&mut s);
+        self.summary_detectability(&mut s);
+        for a in &self.ambiguities {
+            let _ = writeln!(s);
+            let _ = writeln!(s, "ambiguous: {}", a.effects.join(" / "));
+            for (k, e) in a.separating_experiment.iter().enumerate() {
+                let _ = writeln!(s, "  {} vs {}: {e}", a.effects[0], a.effects[k + 1]);
+            }
+        }
+        self.summary_final(&mut s);
+        self.summary_gain(&mut s);
+        for w in &self.warnings {
+            let _ = writeln!(s, "warning: {w}");
+        }
+        s
+    }
+
+    /// Dataset, verdict, bound and known effects.
+    fn summary_head(&self, s: &mut String) {
         let _ = writeln!(s, "diagnosis of {} ({})", self.dataset, self.kind);
         let _ = writeln!(s, "verdict: {}", self.verdict);
         if let Some(b) = &self.detection_bound {
@@ -349,6 +377,10 @@ impl Diagnosis {
                 self.known_effects.join(", ")
             );
         }
+    }
+
+    /// The baseline's misfit per run and channel.
+    fn summary_baseline(&self, s: &mut String) {
         let _ = writeln!(s);
         let _ = writeln!(s, "baseline misfit (every row, model - data):");
         for (id, r) in &self.baseline.runs {
@@ -377,80 +409,49 @@ impl Diagnosis {
                 );
             }
         }
-        for st in &self.steps {
-            let _ = writeln!(s);
-            let model = if st.model.is_empty() {
-                "baseline".to_string()
-            } else {
-                format!("baseline + {}", st.model.join(" + "))
-            };
-            let _ = writeln!(
-                s,
-                "step {} against {model}: {} candidates screened, level {:.1e}",
-                st.index, st.screened, st.level
-            );
-            let _ = writeln!(
-                s,
-                "  {:<20} {:>10} {:>10} {:>10} {:>10} {:>9}  decision",
-                "effect", "screen LR", "LRT p", "dAIC", "dBIC", "held-out"
-            );
-            for c in &st.candidates {
-                let _ = writeln!(
-                    s,
-                    "  {:<20} {:>10} {:>10} {:>10} {:>10} {:>9}  {}",
-                    c.effect,
-                    format!("{:.1}/{:.1}", c.screening.linear, c.screening.chord),
-                    c.lrt_p.map(format_p).unwrap_or_else(|| "-".into()),
-                    c.delta_aic
-                        .map(|v| format!("{v:.1}"))
-                        .unwrap_or_else(|| "-".into()),
-                    c.delta_bic
-                        .map(|v| format!("{v:.1}"))
-                        .unwrap_or_else(|| "-".into()),
-                    pct(c.heldout_gain),
-                    c.note
-                );
-            }
-            let _ = writeln!(s, "  -> {}", st.decision);
+    }
+
+    fn summary_backward(&self, s: &mut String) {
+        if self.backward.is_empty() {
+            return;
         }
-        if !self.backward.is_empty() {
-            let _ = writeln!(s);
+        let _ = writeln!(s);
+        let _ = writeln!(
+            s,
+            "backward elimination: each selected effect against the model holding the others"
+        );
+        let _ = writeln!(
+            s,
+            "  {:<5} {:<20} {:>10} {:>10} {:>10} {:>9}  decision",
+            "round", "effect", "LRT p", "dAIC", "dBIC", "held-out"
+        );
+        for b in &self.backward {
+            let [p, a, bic, ho] = b.cells();
             let _ = writeln!(
                 s,
-                "backward elimination: each selected effect against the model holding the others"
+                "  {:<5} {:<20} {p:>10} {a:>10} {bic:>10} {ho:>9}  {}",
+                b.round, b.effect, b.note
             );
-            let _ = writeln!(
-                s,
-                "  {:<5} {:<20} {:>10} {:>10} {:>10} {:>9}  decision",
-                "round", "effect", "LRT p", "dAIC", "dBIC", "held-out"
-            );
-            for b in &self.backward {
-                let [p, a, bic, ho] = b.cells();
-                let _ = writeln!(
-                    s,
-                    "  {:<5} {:<20} {p:>10} {a:>10} {bic:>10} {ho:>9}  {}",
-                    b.round, b.effect, b.note
-                );
-            }
         }
-        if !self.detectability.is_empty() {
-            let _ = writeln!(s);
-            let _ = writeln!(
-                s,
-                "detectability (effects not selected: the smallest magnitude this dataset reveals with {:.0} % power):",
-                100.0 * crate::detect::POWER
-            );
-            for d in &self.detectability {
-                let _ = writeln!(s, "  {:<20} {}", d.effect, d.limit_text());
-            }
+    }
+
+    fn summary_detectability(&self, s: &mut String) {
+        if self.detectability.is_empty() {
+            return;
         }
-        for a in &self.ambiguities {
-            let _ = writeln!(s);
-            let _ = writeln!(s, "ambiguous: {}", a.effects.join(" / "));
-            for (k, e) in a.separating_experiment.iter().enumerate() {
-                let _ = writeln!(s, "  {} vs {}: {e}", a.effects[0], a.effects[k + 1]);
-            }
+        let _ = writeln!(s);
+        let _ = writeln!(
+            s,
+            "detectability (effects not selected: the smallest magnitude this dataset reveals with {:.0} % power):",
+            100.0 * crate::detect::POWER
+        );
+        for d in &self.detectability {
+            let _ = writeln!(s, "  {:<20} {}", d.effect, d.limit_text());
         }
+    }
+
+    /// The final model's parameters, and the baseline estimates its effects moved.
+    fn summary_final(&self, s: &mut String) {
         let _ = writeln!(s);
         let _ = writeln!(s, "final model parameters:");
         for (k, v) in &self.final_model.parameters {
@@ -481,6 +482,9 @@ impl Diagnosis {
                 );
             }
         }
+    }
+
+    fn summary_gain(&self, s: &mut String) {
         let _ = writeln!(s);
         let _ = writeln!(s, "gain (RMS, every row; held-out = leave one run out):");
         for [rc, tb, tf, hb, hf, u] in self.gain_rows() {
@@ -499,15 +503,45 @@ impl Diagnosis {
             opt(self.gain.heldout_weighted_rms_final),
             pct(self.gain.heldout_improvement),
         );
-        for w in &self.warnings {
-            let _ = writeln!(s, "warning: {w}");
-        }
-        s
     }
 
     /// The Markdown summary written with `--report`.
     pub fn markdown(&self) -> String {
         let mut s = String::new();
+        self.markdown_head(&mut s);
+        self.markdown_baseline(&mut s);
+        for st in &self.steps {
+            markdown_step(&mut s, st);
+        }
+        self.markdown_backward(&mut s);
+        self.markdown_detectability(&mut s);
+        if !self.ambiguities.is_empty() {
+            let _ = writeln!(s, "\n## Ambiguities and separating experiments\n");
+            for a in &self.ambiguities {
+                for (k, e) in a.separating_experiment.iter().enumerate() {
+                    let _ = writeln!(
+                        s,
+                        "- **{} / {}** (signature correlation {:.2}): {e}",
+                        a.effects[0],
+                        a.effects[k + 1],
+                        a.signature_correlation[k + 1]
+                    );
+                }
+            }
+        }
+        self.markdown_final(&mut s);
+        self.markdown_gain(&mut s);
+        if !self.warnings.is_empty() {
+            let _ = writeln!(s, "\n## Warnings\n");
+            for w in &self.warnings {
+                let _ = writeln!(s, "- {w}");
+            }
+        }
+        s
+    }
+
+    /// Title, verdict, bound, what was selected and what is ambiguous.
+    fn markdown_head(&self, s: &mut String) {
         let _ = writeln!(s, "# Diagnosis of `{}` ({})\n", self.dataset, self.kind);
         let _ = writeln!(s, "**Verdict:** {}\n", self.verdict);
         if let Some(b) = &self.detection_bound {
@@ -531,6 +565,10 @@ impl Diagnosis {
                     .join("; ")
             }
         );
+    }
+
+    /// The baseline's misfit per run and channel, as a table.
+    fn markdown_baseline(&self, s: &mut String) {
         let _ = writeln!(s, "## What the baseline gets wrong\n");
         let _ = writeln!(s, "| run/channel | RMS | bias | x noise | white (LB p) | worst phase | strongest cross-correlation |");
         let _ = writeln!(s, "|---|---:|---:|---:|---|---|---|");
@@ -564,111 +602,68 @@ impl Diagnosis {
                 );
             }
         }
-        for st in &self.steps {
-            let model = if st.model.is_empty() {
-                "baseline".to_string()
-            } else {
-                format!("baseline + {}", st.model.join(" + "))
-            };
-            let _ = writeln!(s, "\n## Step {}: candidates against {model}\n", st.index);
-            let _ = writeln!(
-                s,
-                "{} candidates screened; per-test level {:.1e}.\n",
-                st.screened, st.level
-            );
-            let _ = writeln!(s, "| effect | screen LR | LR | LRT p | dAIC | dBIC | held-out gain | parameters | decision |");
-            let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---|---|");
-            for c in &st.candidates {
-                let params: Vec<String> = c
-                    .free
-                    .iter()
-                    .filter_map(|k| c.parameters.get(k).map(|v| format!("{k} = {}", g(*v))))
-                    .collect();
-                let _ = writeln!(
-                    s,
-                    "| {} | {:.1} | {} | {} | {} | {} | {} | {} | {} |",
-                    c.effect,
-                    c.screening.statistic,
-                    c.lr.map(|v| format!("{v:.1}"))
-                        .unwrap_or_else(|| "-".into()),
-                    c.lrt_p.map(format_p).unwrap_or_else(|| "-".into()),
-                    c.delta_aic
-                        .map(|v| format!("{v:.1}"))
-                        .unwrap_or_else(|| "-".into()),
-                    c.delta_bic
-                        .map(|v| format!("{v:.1}"))
-                        .unwrap_or_else(|| "-".into()),
-                    pct(c.heldout_gain),
-                    params.join(", "),
-                    c.note
-                );
-            }
-            let _ = writeln!(s, "\n{}", st.decision);
+    }
+
+    fn markdown_backward(&self, s: &mut String) {
+        if self.backward.is_empty() {
+            return;
         }
-        if !self.backward.is_empty() {
-            let _ = writeln!(s, "\n## Backward elimination\n");
+        let _ = writeln!(s, "\n## Backward elimination\n");
+        let _ = writeln!(
+            s,
+            "Each selected effect against the model holding all the others, with the forward rules.\n"
+        );
+        let _ = writeln!(
+            s,
+            "| round | effect | against | LRT p | dAIC | dBIC | held-out gain | decision |"
+        );
+        let _ = writeln!(s, "|---:|---|---|---:|---:|---:|---:|---|");
+        for b in &self.backward {
+            let [p, a, bic, ho] = b.cells();
             let _ = writeln!(
                 s,
-                "Each selected effect against the model holding all the others, with the forward rules.\n"
+                "| {} | {} | {} | {p} | {a} | {bic} | {ho} | {} |",
+                b.round,
+                b.effect,
+                if b.against.is_empty() {
+                    "baseline".to_string()
+                } else {
+                    b.against.join(" + ")
+                },
+                b.note
             );
-            let _ = writeln!(
-                s,
-                "| round | effect | against | LRT p | dAIC | dBIC | held-out gain | decision |"
-            );
-            let _ = writeln!(s, "|---:|---|---|---:|---:|---:|---:|---|");
-            for b in &self.backward {
-                let [p, a, bic, ho] = b.cells();
-                let _ = writeln!(
-                    s,
-                    "| {} | {} | {} | {p} | {a} | {bic} | {ho} | {} |",
-                    b.round,
-                    b.effect,
-                    if b.against.is_empty() {
-                        "baseline".to_string()
-                    } else {
-                        b.against.join(" + ")
-                    },
-                    b.note
-                );
-            }
         }
-        if !self.detectability.is_empty() {
-            let _ = writeln!(s, "\n## Detectability of the effects not selected\n");
+    }
+
+    fn markdown_detectability(&self, s: &mut String) {
+        if self.detectability.is_empty() {
+            return;
+        }
+        let _ = writeln!(s, "\n## Detectability of the effects not selected\n");
+        let _ = writeln!(
+            s,
+            "The smallest magnitude this dataset reveals with {:.0} % power under the forward rules (linearised at the final model, effective-sample-size corrected).\n",
+            100.0 * crate::detect::POWER
+        );
+        let _ = writeln!(
+            s,
+            "| effect | detectable from | non-centrality needed | at the range's end |"
+        );
+        let _ = writeln!(s, "|---|---|---:|---:|");
+        for d in &self.detectability {
             let _ = writeln!(
                 s,
-                "The smallest magnitude this dataset reveals with {:.0} % power under the forward rules (linearised at the final model, effective-sample-size corrected).\n",
-                100.0 * crate::detect::POWER
+                "| {} | {} | {:.1} | {:.1} |",
+                d.effect,
+                d.limit_text(),
+                d.lambda_required,
+                d.lambda_max
             );
-            let _ = writeln!(
-                s,
-                "| effect | detectable from | non-centrality needed | at the range's end |"
-            );
-            let _ = writeln!(s, "|---|---|---:|---:|");
-            for d in &self.detectability {
-                let _ = writeln!(
-                    s,
-                    "| {} | {} | {:.1} | {:.1} |",
-                    d.effect,
-                    d.limit_text(),
-                    d.lambda_required,
-                    d.lambda_max
-                );
-            }
         }
-        if !self.ambiguities.is_empty() {
-            let _ = writeln!(s, "\n## Ambiguities and separating experiments\n");
-            for a in &self.ambiguities {
-                for (k, e) in a.separating_experiment.iter().enumerate() {
-                    let _ = writeln!(
-                        s,
-                        "- **{} / {}** (signature correlation {:.2}): {e}",
-                        a.effects[0],
-                        a.effects[k + 1],
-                        a.signature_correlation[k + 1]
-                    );
-                }
-            }
-        }
+    }
+
+    /// The final model's parameters against the baseline's.
+    fn markdown_final(&self, s: &mut String) {
         let _ = writeln!(s, "\n## Final model\n");
         let _ = writeln!(
             s,
@@ -696,21 +691,12 @@ impl Diagnosis {
                 g(*v),
                 opt(se),
                 sh.map(|p| g(p.baseline)).unwrap_or_else(|| "-".into()),
-                match sh {
-                    Some(p) => format!(
-                        "{}{}",
-                        p.z.map(|z| format!("{z:+.1}"))
-                            .unwrap_or_else(|| if p.baseline_at_bound {
-                                "at bound".into()
-                            } else {
-                                "-".into()
-                            }),
-                        if p.biased { " (biased)" } else { "" }
-                    ),
-                    None => "-".into(),
-                },
+                sh.map_or_else(|| "-".into(), ParamShift::shift_cell),
             );
         }
+    }
+
+    fn markdown_gain(&self, s: &mut String) {
         let _ = writeln!(s, "\n## Gain\n");
         let _ = writeln!(s, "| run/channel | train RMS baseline | train RMS final | held-out RMS baseline | held-out RMS final |");
         let _ = writeln!(s, "|---|---:|---:|---:|---:|");
@@ -725,12 +711,112 @@ impl Diagnosis {
             opt(self.gain.heldout_weighted_rms_baseline),
             opt(self.gain.heldout_weighted_rms_final)
         );
-        if !self.warnings.is_empty() {
-            let _ = writeln!(s, "\n## Warnings\n");
-            for w in &self.warnings {
-                let _ = writeln!(s, "- {w}");
-            }
-        }
-        s
     }
+}
+
+impl ParamShift {
+    /// The shift in baseline standard errors (or "at bound"), marked when biased.
+    fn shift_cell(&self) -> String {
+        format!(
+            "{}{}",
+            self.z
+                .map(|z| format!("{z:+.1}"))
+                .unwrap_or_else(|| if self.baseline_at_bound {
+                    "at bound".into()
+                } else {
+                    "-".into()
+                }),
+            if self.biased { " (biased)" } else { "" }
+        )
+    }
+}
+
+impl Step {
+    /// The model the step's candidates extend.
+    fn model_text(&self) -> String {
+        if self.model.is_empty() {
+            "baseline".to_string()
+        } else {
+            format!("baseline + {}", self.model.join(" + "))
+        }
+    }
+}
+
+impl Candidate {
+    /// LRT p, dAIC, dBIC and held-out gain as text.
+    fn cells(&self) -> [String; 4] {
+        [
+            self.lrt_p.map(format_p).unwrap_or_else(|| "-".into()),
+            f1(self.delta_aic),
+            f1(self.delta_bic),
+            pct(self.heldout_gain),
+        ]
+    }
+}
+
+/// One forward step in the terminal summary: its candidates and decision.
+fn summary_step(s: &mut String, st: &Step) {
+    let _ = writeln!(s);
+    let _ = writeln!(
+        s,
+        "step {} against {}: {} candidates screened, level {:.1e}",
+        st.index,
+        st.model_text(),
+        st.screened,
+        st.level
+    );
+    let _ = writeln!(
+        s,
+        "  {:<20} {:>10} {:>10} {:>10} {:>10} {:>9}  decision",
+        "effect", "screen LR", "LRT p", "dAIC", "dBIC", "held-out"
+    );
+    for c in &st.candidates {
+        let [p, aic, bic, ho] = c.cells();
+        let _ = writeln!(
+            s,
+            "  {:<20} {:>10} {p:>10} {aic:>10} {bic:>10} {ho:>9}  {}",
+            c.effect,
+            format!("{:.1}/{:.1}", c.screening.linear, c.screening.chord),
+            c.note
+        );
+    }
+    let _ = writeln!(s, "  -> {}", st.decision);
+}
+
+/// One forward step in the Markdown summary: its candidate table and decision.
+fn markdown_step(s: &mut String, st: &Step) {
+    let _ = writeln!(
+        s,
+        "\n## Step {}: candidates against {}\n",
+        st.index,
+        st.model_text()
+    );
+    let _ = writeln!(
+        s,
+        "{} candidates screened; per-test level {:.1e}.\n",
+        st.screened, st.level
+    );
+    let _ = writeln!(
+        s,
+        "| effect | screen LR | LR | LRT p | dAIC | dBIC | held-out gain | parameters | decision |"
+    );
+    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---|---|");
+    for c in &st.candidates {
+        let params: Vec<String> = c
+            .free
+            .iter()
+            .filter_map(|k| c.parameters.get(k).map(|v| format!("{k} = {}", g(*v))))
+            .collect();
+        let [p, aic, bic, ho] = c.cells();
+        let _ = writeln!(
+            s,
+            "| {} | {:.1} | {} | {p} | {aic} | {bic} | {ho} | {} | {} |",
+            c.effect,
+            c.screening.statistic,
+            f1(c.lr),
+            params.join(", "),
+            c.note
+        );
+    }
+    let _ = writeln!(s, "\n{}", st.decision);
 }

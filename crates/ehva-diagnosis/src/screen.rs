@@ -283,6 +283,49 @@ struct Probing<'c, 'a> {
 }
 
 impl Probing<'_, '_> {
+    /// Probes halfway (geometric mean on a log axis) between the best probe and its
+    /// neighbours on the primary axis, each with its chord iterations.
+    fn refine(&self, probed: &mut Probed, current_f_t: f64) {
+        let Some(best) =
+            (0..probed.lins.len()).max_by(|&a, &b| probed.score(a).total_cmp(&probed.score(b)))
+        else {
+            return;
+        };
+        let symbols = self.symbols;
+        let axis = axis(symbols[0], true, current_f_t);
+        let v = probed.lins[best].values[0];
+        let Some(pos) = axis
+            .iter()
+            .position(|x| *x == v)
+            .filter(|_| probed.lins[best].sensitive)
+        else {
+            return;
+        };
+        let log = default_bounds(symbols[0]).is_some_and(|b| b.2 == Scale::Log);
+        let mid = |a: f64, b: f64| if log { (a * b).sqrt() } else { 0.5 * (a + b) };
+        let mut extra = Vec::new();
+        if pos > 0 {
+            extra.push(mid(axis[pos - 1], v));
+        }
+        if pos + 1 < axis.len() {
+            extra.push(mid(v, axis[pos + 1]));
+        }
+        let refined: Vec<(Linear, Chord)> = extra
+            .par_iter()
+            .filter_map(|m| {
+                let mut vals = probed.lins[best].values.clone();
+                vals[0] = *m;
+                let l = self.linear(&vals)?;
+                let c = self.chord(&l);
+                Some((l, c))
+            })
+            .collect();
+        for (l, c) in refined {
+            probed.lins.push(l);
+            probed.chords.push((probed.lins.len() - 1, c));
+        }
+    }
+
     fn linear(&self, values: &[f64]) -> Option<Linear> {
         let cur = self.current;
         let s0 = cur.cost;
@@ -402,7 +445,6 @@ pub fn screen(
     current_f_t: f64,
 ) -> Screening {
     let grid = probes(e, symbols, current_f_t);
-    let k = symbols.len();
     let pr = Probing {
         ctx,
         layout,
@@ -412,121 +454,114 @@ pub fn screen(
         symbols,
     };
     // 1. every probe: simulation, linearised estimate
-    let mut lins: Vec<Linear> = grid.par_iter().filter_map(|v| pr.linear(v)).collect();
+    let lins: Vec<Linear> = grid.par_iter().filter_map(|v| pr.linear(v)).collect();
     let n_sensitive = lins.iter().filter(|l| l.sensitive).count();
     // 2. chord iterations on the promising probes
-    let pick = |lins: &[Linear], done: &[usize]| -> Vec<usize> {
-        let mut by_lin: Vec<usize> = (0..lins.len()).filter(|&i| lins[i].sensitive).collect();
-        by_lin.sort_by(|&a, &b| lins[b].lr.total_cmp(&lins[a].lr));
-        let mut by_cost = by_lin.clone();
-        by_cost.sort_by(|&a, &b| lins[a].cost.total_cmp(&lins[b].cost));
-        let mut out: Vec<usize> = Vec::new();
-        for i in by_lin
-            .into_iter()
-            .take(CHORD_BY_LINEAR)
-            .chain(by_cost.into_iter().take(CHORD_BY_COST))
-        {
-            if !out.contains(&i) && !done.contains(&i) {
-                out.push(i);
-            }
-        }
-        out
-    };
-    let first = pick(&lins, &[]);
-    let mut chords: Vec<(usize, Chord)> =
-        first.par_iter().map(|&i| (i, pr.chord(&lins[i]))).collect();
+    let first = chord_candidates(&lins);
+    let chords: Vec<(usize, Chord)> = first.par_iter().map(|&i| (i, pr.chord(&lins[i]))).collect();
+    let mut probed = Probed { lins, chords };
     // 3. refine halfway to the best probe's neighbours on the primary axis
-    let score = |lins: &[Linear], chords: &[(usize, Chord)], i: usize| -> f64 {
-        let c = chords
-            .iter()
-            .find(|(j, _)| *j == i)
-            .map_or(0.0, |(_, c)| c.lr);
-        c.max(lins[i].lr / LINEAR_WEIGHT)
-    };
-    if let Some(best) = (0..lins.len())
-        .max_by(|&a, &b| score(&lins, &chords, a).total_cmp(&score(&lins, &chords, b)))
+    pr.refine(&mut probed, current_f_t);
+    // 4. the statistic, the best probe and the refit starts
+    probed.screening(e, symbols, current, n_sensitive)
+}
+
+/// The probes that get chord iterations: the best `CHORD_BY_LINEAR` by the linearised
+/// estimate, then the best `CHORD_BY_COST` by the raw cost at the probe.
+fn chord_candidates(lins: &[Linear]) -> Vec<usize> {
+    let mut by_lin: Vec<usize> = (0..lins.len()).filter(|&i| lins[i].sensitive).collect();
+    by_lin.sort_by(|&a, &b| lins[b].lr.total_cmp(&lins[a].lr));
+    let mut by_cost = by_lin.clone();
+    by_cost.sort_by(|&a, &b| lins[a].cost.total_cmp(&lins[b].cost));
+    let mut out: Vec<usize> = Vec::new();
+    for i in by_lin
+        .into_iter()
+        .take(CHORD_BY_LINEAR)
+        .chain(by_cost.into_iter().take(CHORD_BY_COST))
     {
-        let axis = axis(symbols[0], true, current_f_t);
-        let v = lins[best].values[0];
-        let pos = axis
-            .iter()
-            .position(|x| *x == v)
-            .filter(|_| lins[best].sensitive);
-        if let Some(pos) = pos {
-            let log = default_bounds(symbols[0]).is_some_and(|b| b.2 == Scale::Log);
-            let mid = |a: f64, b: f64| if log { (a * b).sqrt() } else { 0.5 * (a + b) };
-            let mut extra = Vec::new();
-            if pos > 0 {
-                extra.push(mid(axis[pos - 1], v));
-            }
-            if pos + 1 < axis.len() {
-                extra.push(mid(v, axis[pos + 1]));
-            }
-            let refined: Vec<(Linear, Chord)> = extra
-                .par_iter()
-                .filter_map(|m| {
-                    let mut vals = lins[best].values.clone();
-                    vals[0] = *m;
-                    let l = pr.linear(&vals)?;
-                    let c = pr.chord(&l);
-                    Some((l, c))
-                })
-                .collect();
-            for (l, c) in refined {
-                lins.push(l);
-                chords.push((lins.len() - 1, c));
-            }
+        if !out.contains(&i) {
+            out.push(i);
         }
     }
-    let mut order: Vec<usize> = (0..lins.len()).collect();
-    order.sort_by(|&a, &b| score(&lins, &chords, b).total_cmp(&score(&lins, &chords, a)));
-    let best = order.first().copied();
-    let linear = lins.iter().map(|l| l.lr).fold(0.0, f64::max);
-    let chord = chords.iter().map(|(_, c)| c.lr).fold(0.0, f64::max);
-    let statistic = chord.max(linear);
-    let (delta_cost, alpha, novelty, probe) = match best {
-        Some(i) => {
-            let c = chords.iter().find(|(j, _)| *j == i).map(|(_, c)| c);
-            let (ds, al) = match c {
-                Some(c) if c.lr >= lins[i].lr / LINEAR_WEIGHT => (c.delta_cost, 1.0),
-                _ => (lins[i].delta_cost, lins[i].alpha),
-            };
-            (
-                ds,
-                al,
-                lins[i].novelty,
-                symbols
-                    .iter()
-                    .zip(&lins[i].values)
-                    .map(|(s, v)| (s.to_string(), *v))
-                    .collect(),
-            )
+    out
+}
+
+/// Every probe's first pass, and the chord iterations of some (index into `lins`).
+struct Probed {
+    lins: Vec<Linear>,
+    chords: Vec<(usize, Chord)>,
+}
+
+impl Probed {
+    fn chord(&self, i: usize) -> Option<&Chord> {
+        self.chords.iter().find(|(j, _)| *j == i).map(|(_, c)| c)
+    }
+
+    /// A probe's rank: its chord estimate, or its linearised one `LINEAR_WEIGHT` times
+    /// discounted, whichever is larger.
+    fn score(&self, i: usize) -> f64 {
+        let c = self.chord(i).map_or(0.0, |c| c.lr);
+        c.max(self.lins[i].lr / LINEAR_WEIGHT)
+    }
+
+    /// The screening of `e` from its probes: the statistic (the largest estimate), the best
+    /// probe's values and cost reduction, and the sensitive probes ranked as refit starts.
+    fn screening(
+        &self,
+        e: Effect,
+        symbols: &[&'static str],
+        current: &Fitted,
+        n_sensitive: usize,
+    ) -> Screening {
+        let lins = &self.lins;
+        let mut order: Vec<usize> = (0..lins.len()).collect();
+        order.sort_by(|&a, &b| self.score(b).total_cmp(&self.score(a)));
+        let best = order.first().copied();
+        let linear = lins.iter().map(|l| l.lr).fold(0.0, f64::max);
+        let chord = self.chords.iter().map(|(_, c)| c.lr).fold(0.0, f64::max);
+        let statistic = chord.max(linear);
+        let (delta_cost, alpha, novelty, probe) = match best {
+            Some(i) => {
+                let (ds, al) = match self.chord(i) {
+                    Some(c) if c.lr >= lins[i].lr / LINEAR_WEIGHT => (c.delta_cost, 1.0),
+                    _ => (lins[i].delta_cost, lins[i].alpha),
+                };
+                (
+                    ds,
+                    al,
+                    lins[i].novelty,
+                    symbols
+                        .iter()
+                        .zip(&lins[i].values)
+                        .map(|(s, v)| (s.to_string(), *v))
+                        .collect(),
+                )
+            }
+            None => (0.0, 0.0, 0.0, BTreeMap::new()),
+        };
+        let theta0 = current.theta();
+        Screening {
+            statistic,
+            linear,
+            chord,
+            p_approx: chibar_p(statistic, symbols.len(), null_on_bound(e)),
+            delta_cost,
+            probe,
+            alpha,
+            n_probes: lins.len(),
+            n_sensitive,
+            novelty,
+            ranked: order
+                .iter()
+                .filter(|&&i| lins[i].sensitive)
+                .map(|&i| {
+                    let th = self
+                        .chord(i)
+                        .map_or_else(|| theta0.clone(), |c| c.theta.clone());
+                    (lins[i].values.clone(), th)
+                })
+                .collect(),
         }
-        None => (0.0, 0.0, 0.0, BTreeMap::new()),
-    };
-    let theta0 = current.theta();
-    Screening {
-        statistic,
-        linear,
-        chord,
-        p_approx: chibar_p(statistic, k, null_on_bound(e)),
-        delta_cost,
-        probe,
-        alpha,
-        n_probes: lins.len(),
-        n_sensitive,
-        novelty,
-        ranked: order
-            .iter()
-            .filter(|&&i| lins[i].sensitive)
-            .map(|&i| {
-                let th = chords
-                    .iter()
-                    .find(|(j, _)| *j == i)
-                    .map_or_else(|| theta0.clone(), |(_, c)| c.theta.clone());
-                (lins[i].values.clone(), th)
-            })
-            .collect(),
     }
 }
 

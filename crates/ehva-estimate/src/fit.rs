@@ -5,11 +5,12 @@ use crate::error::{EvalError, FitError};
 use crate::fd::{self, FdOptions, FdScheme};
 use crate::lm::{self, LmOptions, LmOutcome};
 use crate::multistart::{self, MultiStartOptions, MultiStartSummary};
-use crate::params::{ParamSet, Scale};
-use crate::problem::{Objective, Problem};
+use crate::params::{ParamSet, ParamSpec, Scale, Space};
+use crate::problem::{Block, Objective, Problem};
 use crate::profile::{Profile, ProfileEnd, ProfileJob, ProfileOptions, Threshold};
 use crate::stats::{normal_quantile, student_t_quantile};
-use crate::uncertainty::{self, BlockReport};
+use crate::uncertainty::{self, BlockReport, CovAnalysis};
+use nalgebra::DMatrix;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -253,7 +254,7 @@ pub fn fit_with_progress(
 }
 
 /// The error of a multi-start in which no start could be evaluated, carrying the first
-/// start's failure (its run, condition or parameter), not only the count.
+/// start's failure (whatever the problem's [`EvalError`] names), not only the count.
 fn all_starts_failed(runs: &[Result<LmOutcome, EvalError>]) -> FitError {
     let (first_start, first) = runs
         .iter()
@@ -292,76 +293,195 @@ fn check_options(o: &FitOptions) -> Result<(), FitError> {
     Ok(())
 }
 
+/// The pipeline of [`fit`]: local runs (one, or a multi-start), the Jacobian at the optimum,
+/// noise scale and covariance, profiles, flags, and the assembled result. Each stage is a
+/// function of the ones before it; the order of their floating-point work is fixed.
 fn fit_inner(
     problem: &dyn Problem,
     params: &ParamSet,
     opts: &FitOptions,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<FitResult, FitError> {
-    let p = params.n_free();
-    if p == 0 {
-        return Err(FitError::NoFreeParams);
-    }
-    let n = problem.n_residuals();
-    if n <= p {
-        return Err(FitError::NotEnoughData { n, p });
-    }
-    let blocks = uncertainty::check_blocks(problem.blocks(), n)?;
-    let obj = Objective {
-        problem,
-        set: params,
+    let setup = Setup::new(problem, params)?;
+    let local = local_runs(&setup, opts, progress)?;
+    let opt = local.runs[local.best]
+        .as_ref()
+        .expect("best run is Ok")
+        .clone();
+    let mut evaluations = local.evaluations();
+    let at_opt = AtOptimum::new(&setup, &opt, &opts.lm)?;
+    evaluations += at_opt.evaluations;
+    let unc = Uncertainty::new(&setup, &opt, &at_opt, opts);
+    let mut flags = convergence_flags(&opt);
+    let zero_residual = flags.contains(&Flag::ZeroResidual);
+    let profiles = if opts.profile.enabled && !zero_residual {
+        profiles(&setup, &opt, &unc, opts, progress)
+    } else {
+        vec![None; setup.p]
     };
-    let space = params.space();
-    let keys = params.free_keys();
-    let specs: Vec<_> = params.free_specs().cloned().collect();
-    let z0 = params.to_internal(&params.free_values());
+    evaluations += profiles.iter().flatten().map(|(_, e)| e).sum::<usize>();
+    let profiles: Vec<Option<Profile>> =
+        profiles.into_iter().map(|o| o.map(|(pr, _)| pr)).collect();
+    let values = params.to_external(&opt.z);
+    let dvdz = params.dexternal_dinternal(&opt.z);
+    flags.extend(structure_flags(&setup, &at_opt, &unc, &values, opts));
+    let details = param_reports(&setup, &at_opt, &unc, &profiles, &values, &dvdz, &mut flags);
+    let multistart = opts.multistart.as_ref().map(|ms| {
+        multistart::summarise(
+            params,
+            &setup.space,
+            &local.starts,
+            &local.runs,
+            local.best,
+            unc.threshold,
+            ms.cluster_tol,
+        )
+    });
+    Ok(assemble(
+        &setup,
+        opt,
+        unc,
+        Assembly {
+            values,
+            dvdz,
+            flags,
+            details,
+            evaluations,
+            multistart,
+        },
+    ))
+}
 
-    // 1. Local runs.
-    let (starts, runs): (Vec<Vec<f64>>, Vec<Result<LmOutcome, _>>) = match &opts.multistart {
-        None => {
-            progress(Progress {
-                phase: Phase::LocalFit,
-                done: 0,
-                total: 1,
-            });
-            let out = lm::minimize(&obj, &space, &z0, &vec![false; p], &opts.lm)
-                .map_err(FitError::InitialEval)?;
-            progress(Progress {
-                phase: Phase::LocalFit,
-                done: 1,
-                total: 1,
-            });
-            (vec![z0.clone()], vec![Ok(out)])
+/// The problem as the optimiser sees it: the objective in internal coordinates, its box, the
+/// free parameters and the start.
+struct Setup<'a> {
+    params: &'a ParamSet,
+    obj: Objective<'a>,
+    space: Space,
+    keys: Vec<String>,
+    specs: Vec<ParamSpec>,
+    z0: Vec<f64>,
+    blocks: Vec<Block>,
+    /// Residuals.
+    n: usize,
+    /// Free parameters.
+    p: usize,
+}
+
+impl<'a> Setup<'a> {
+    /// Refuses a problem without free parameters, with no more residuals than parameters, or
+    /// with overlapping blocks.
+    fn new(problem: &'a dyn Problem, params: &'a ParamSet) -> Result<Self, FitError> {
+        let p = params.n_free();
+        if p == 0 {
+            return Err(FitError::NoFreeParams);
         }
-        Some(ms) => {
-            for (j, key) in keys.iter().enumerate() {
-                if !(space.lo[j].is_finite() && space.hi[j].is_finite()) {
-                    return Err(FitError::UnboundedMultiStart(key.clone()));
-                }
-            }
-            let starts = multistart::start_points(&z0, &space, ms);
-            let total = starts.len();
-            progress(Progress {
-                phase: Phase::MultiStart,
-                done: 0,
-                total,
-            });
-            let done = AtomicUsize::new(0);
-            let tick = || {
-                let d = done.fetch_add(1, Ordering::Relaxed) + 1;
-                progress(Progress {
-                    phase: Phase::MultiStart,
-                    done: d,
-                    total,
-                });
-            };
-            let runs = multistart::run_starts(&obj, &space, &starts, &opts.lm, &tick);
-            (starts, runs)
+        let n = problem.n_residuals();
+        if n <= p {
+            return Err(FitError::NotEnoughData { n, p });
         }
+        let blocks = uncertainty::check_blocks(problem.blocks(), n)?;
+        Ok(Setup {
+            params,
+            obj: Objective {
+                problem,
+                set: params,
+            },
+            space: params.space(),
+            keys: params.free_keys(),
+            specs: params.free_specs().cloned().collect(),
+            z0: params.to_internal(&params.free_values()),
+            blocks,
+            n,
+            p,
+        })
+    }
+}
+
+/// Stage 1: the local runs, from their start points, and the index of the best.
+struct LocalRuns {
+    starts: Vec<Vec<f64>>,
+    runs: Vec<Result<LmOutcome, EvalError>>,
+    best: usize,
+}
+
+impl LocalRuns {
+    fn evaluations(&self) -> usize {
+        self.runs.iter().flatten().map(|o| o.evaluations).sum()
+    }
+}
+
+fn local_runs(
+    s: &Setup,
+    opts: &FitOptions,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<LocalRuns, FitError> {
+    let (starts, runs) = match &opts.multistart {
+        None => single_start(s, &opts.lm, progress)?,
+        Some(ms) => multi_start(s, ms, &opts.lm, progress)?,
     };
-    let mut evaluations: usize = runs.iter().flatten().map(|o| o.evaluations).sum();
-    let best = runs
-        .iter()
+    let best = best_run(&runs)?;
+    Ok(LocalRuns { starts, runs, best })
+}
+
+type Starts = (Vec<Vec<f64>>, Vec<Result<LmOutcome, EvalError>>);
+
+/// One run from the parameter set's values; a failure at the start is the fit's error.
+fn single_start(
+    s: &Setup,
+    lm_opts: &LmOptions,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<Starts, FitError> {
+    progress(Progress {
+        phase: Phase::LocalFit,
+        done: 0,
+        total: 1,
+    });
+    let out = lm::minimize(&s.obj, &s.space, &s.z0, &vec![false; s.p], lm_opts)
+        .map_err(FitError::InitialEval)?;
+    progress(Progress {
+        phase: Phase::LocalFit,
+        done: 1,
+        total: 1,
+    });
+    Ok((vec![s.z0.clone()], vec![Ok(out)]))
+}
+
+/// One run per multi-start point (in parallel; the box must be bounded to sample it).
+fn multi_start(
+    s: &Setup,
+    ms: &MultiStartOptions,
+    lm_opts: &LmOptions,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<Starts, FitError> {
+    for (j, key) in s.keys.iter().enumerate() {
+        if !(s.space.lo[j].is_finite() && s.space.hi[j].is_finite()) {
+            return Err(FitError::UnboundedMultiStart(key.clone()));
+        }
+    }
+    let starts = multistart::start_points(&s.z0, &s.space, ms);
+    let total = starts.len();
+    progress(Progress {
+        phase: Phase::MultiStart,
+        done: 0,
+        total,
+    });
+    let done = AtomicUsize::new(0);
+    let tick = || {
+        let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+        progress(Progress {
+            phase: Phase::MultiStart,
+            done: d,
+            total,
+        });
+    };
+    let runs = multistart::run_starts(&s.obj, &s.space, &starts, lm_opts, &tick);
+    Ok((starts, runs))
+}
+
+/// The lowest-cost run (the first of equal costs).
+fn best_run(runs: &[Result<LmOutcome, EvalError>]) -> Result<usize, FitError> {
+    runs.iter()
         .enumerate()
         .filter_map(|(i, r)| r.as_ref().ok().map(|o| (i, o.cost)))
         .fold(None, |acc: Option<(usize, f64)>, (i, c)| match acc {
@@ -369,54 +489,146 @@ fn fit_inner(
             _ => Some((i, c)),
         })
         .map(|(i, _)| i)
-        .ok_or_else(|| all_starts_failed(&runs))?;
-    let opt = runs[best].as_ref().expect("best run is Ok").clone();
-    let z = opt.z.clone();
+        .ok_or_else(|| all_starts_failed(runs))
+}
 
-    // 2. Jacobian at the optimum (central differences, all free columns).
-    let all: Vec<usize> = (0..p).collect();
-    let fd_final = FdOptions {
-        scheme: FdScheme::Central,
-        rel_step: opts.lm.fd.rel_step,
-    };
-    let jac = fd::jacobian(&obj, &space, &z, &opt.r, &all, &fd_final)
-        .map_err(FitError::JacobianAtOptimum)?;
-    evaluations += jac.evaluations;
-    let at_bound: Vec<Option<Side>> = (0..p)
-        .map(|j| {
-            space
-                .at_bound(j, z[j])
-                .map(|upper| if upper { Side::Upper } else { Side::Lower })
+/// Stage 2: the Jacobian at the optimum (central differences, all free columns) and which
+/// coordinates sit on a bound.
+struct AtOptimum {
+    jac: DMatrix<f64>,
+    evaluations: usize,
+    at_bound: Vec<Option<Side>>,
+    /// Free coordinates not on a bound.
+    interior: Vec<usize>,
+}
+
+impl AtOptimum {
+    fn new(s: &Setup, opt: &LmOutcome, lm_opts: &LmOptions) -> Result<Self, FitError> {
+        let p = s.p;
+        let z = &opt.z;
+        let all: Vec<usize> = (0..p).collect();
+        let fd_final = FdOptions {
+            scheme: FdScheme::Central,
+            rel_step: lm_opts.fd.rel_step,
+        };
+        let jac = fd::jacobian(&s.obj, &s.space, z, &opt.r, &all, &fd_final)
+            .map_err(FitError::JacobianAtOptimum)?;
+        let at_bound: Vec<Option<Side>> = (0..p)
+            .map(|j| {
+                s.space
+                    .at_bound(j, z[j])
+                    .map(|upper| if upper { Side::Upper } else { Side::Lower })
+            })
+            .collect();
+        let interior: Vec<usize> = (0..p).filter(|&j| at_bound[j].is_none()).collect();
+        Ok(AtOptimum {
+            jac: jac.matrix,
+            evaluations: jac.evaluations,
+            at_bound,
+            interior,
         })
-        .collect();
-    let interior: Vec<usize> = (0..p).filter(|&j| at_bound[j].is_none()).collect();
+    }
+}
 
-    // 3. Noise scale, effective sample size, covariance.
-    let (block_reports, n_eff_blocks) = uncertainty::block_reports(&opt.r, &blocks);
-    let n_eff = if opts.ess_correction {
-        n_eff_blocks
-    } else {
-        n as f64
-    };
-    let inflation = n as f64 / n_eff;
-    let j_int = jac.matrix.select_columns(&interior);
-    let ana = uncertainty::covariance(&j_int, 1.0, opts.rank_rcond);
-    let rank = ana.rank;
-    let dof = (n - rank) as f64;
-    let s2 = opt.cost / dof;
-    let var_scale = inflation * s2;
-    // internal covariance over all free params (NaN where undefined)
-    let mut cov = vec![vec![f64::NAN; p]; p];
-    let mut valid = vec![false; p];
-    for (a, &ja) in interior.iter().enumerate() {
-        valid[ja] = !ana.singular[a] && ana.cov[(a, a)] > 0.0;
-        for (b, &jb) in interior.iter().enumerate() {
-            cov[ja][jb] = ana.cov[(a, b)] * var_scale;
+/// Stage 3: noise scale, effective sample size, covariance and the profile threshold.
+struct Uncertainty {
+    block_reports: Vec<BlockReport>,
+    n_eff: f64,
+    inflation: f64,
+    /// Covariance analysis of the interior columns.
+    ana: CovAnalysis,
+    /// Covariance analysis of all free columns (profile step sizes, singularity at a bound).
+    probe: CovAnalysis,
+    dof: f64,
+    s2: f64,
+    /// Internal covariance over all free parameters (NaN where undefined).
+    cov: Vec<Vec<f64>>,
+    /// Interior, non-singular, positive variance.
+    valid: Vec<bool>,
+    /// Standard errors for the first profile steps (NaN where unknown).
+    probe_se: Vec<f64>,
+    quantile: f64,
+    threshold: f64,
+}
+
+impl Uncertainty {
+    fn new(s: &Setup, opt: &LmOutcome, at: &AtOptimum, opts: &FitOptions) -> Self {
+        let (n, p) = (s.n, s.p);
+        let (block_reports, n_eff_blocks) = uncertainty::block_reports(&opt.r, &s.blocks);
+        let n_eff = if opts.ess_correction {
+            n_eff_blocks
+        } else {
+            n as f64
+        };
+        let inflation = n as f64 / n_eff;
+        let j_int = at.jac.select_columns(&at.interior);
+        let ana = uncertainty::covariance(&j_int, 1.0, opts.rank_rcond);
+        let rank = ana.rank;
+        let dof = (n - rank) as f64;
+        let s2 = opt.cost / dof;
+        let var_scale = inflation * s2;
+        let mut cov = vec![vec![f64::NAN; p]; p];
+        let mut valid = vec![false; p];
+        for (a, &ja) in at.interior.iter().enumerate() {
+            valid[ja] = !ana.singular[a] && ana.cov[(a, a)] > 0.0;
+            for (b, &jb) in at.interior.iter().enumerate() {
+                cov[ja][jb] = ana.cov[(a, b)] * var_scale;
+            }
+        }
+        let probe = uncertainty::covariance(&at.jac, var_scale, opts.rank_rcond);
+        let probe_se = probe_stderr(&cov, &valid, &probe);
+        let nu = (n_eff - rank as f64).max(1.0);
+        let quantile = match opts.profile.threshold {
+            Threshold::ChiSquare => normal_quantile(0.975).powi(2),
+            Threshold::StudentT => student_t_quantile(0.975, nu).powi(2),
+        };
+        Uncertainty {
+            block_reports,
+            n_eff,
+            inflation,
+            ana,
+            probe,
+            dof,
+            s2,
+            cov,
+            valid,
+            probe_se,
+            quantile,
+            threshold: quantile * var_scale,
         }
     }
-    // probe standard errors (all free columns) for profile step sizes
-    let probe = uncertainty::covariance(&jac.matrix, var_scale, opts.rank_rcond);
-    let probe_se: Vec<f64> = (0..p)
+
+    /// Correlation of free parameters `a` and `b` (both valid).
+    fn corr(&self, a: usize, b: usize) -> Option<f64> {
+        let cov = &self.cov;
+        (self.valid[a] && self.valid[b])
+            .then(|| (cov[a][b] / (cov[a][a] * cov[b][b]).sqrt()).clamp(-1.0, 1.0))
+    }
+
+    /// Profile-path tangent `dz_k/dz_j = Cov_kj / Cov_jj` (interior, valid only; 0 elsewhere).
+    fn tangent(&self, j: usize) -> Vec<f64> {
+        let (cov, valid) = (&self.cov, &self.valid);
+        (0..cov.len())
+            .map(|k| {
+                let t = if valid[j] && valid[k] {
+                    cov[k][j] / cov[j][j]
+                } else {
+                    0.0
+                };
+                if t.is_finite() {
+                    t
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    }
+}
+
+/// Standard errors (internal units) for profile step sizes: the interior covariance where
+/// valid, else the all-column probe's where not singular; NaN where neither is positive.
+fn probe_stderr(cov: &[Vec<f64>], valid: &[bool], probe: &CovAnalysis) -> Vec<f64> {
+    (0..valid.len())
         .map(|j| {
             let v = if valid[j] {
                 cov[j][j]
@@ -431,88 +643,83 @@ fn fit_inner(
                 f64::NAN
             }
         })
-        .collect();
-    let nu = (n_eff - rank as f64).max(1.0);
-    let quantile = match opts.profile.threshold {
-        Threshold::ChiSquare => normal_quantile(0.975).powi(2),
-        Threshold::StudentT => student_t_quantile(0.975, nu).powi(2),
-    };
-    let threshold = quantile * var_scale;
+        .collect()
+}
 
-    // 4. Profiles, in parallel across parameters.
+/// The flags of the best run itself: not converged, zero residual.
+fn convergence_flags(opt: &LmOutcome) -> Vec<Flag> {
     let mut flags = Vec::new();
     if !opt.status.converged() {
         flags.push(Flag::NotConverged {
             status: opt.status.message().to_string(),
         });
     }
-    let zero_residual = opt.cost <= f64::MIN_POSITIVE;
-    if zero_residual {
+    if opt.cost <= f64::MIN_POSITIVE {
         flags.push(Flag::ZeroResidual);
     }
-    let profiles: Vec<Option<(Profile, usize)>> = if opts.profile.enabled && !zero_residual {
-        progress(Progress {
-            phase: Phase::Profile,
-            done: 0,
-            total: p,
-        });
-        let done = AtomicUsize::new(0);
-        (0..p)
-            .into_par_iter()
-            .map(|j| {
-                // profile-path tangent dz_k/dz_j = Cov_kj / Cov_jj (interior, valid only)
-                let tangent: Vec<f64> = (0..p)
-                    .map(|k| {
-                        let t = if valid[j] && valid[k] {
-                            cov[k][j] / cov[j][j]
-                        } else {
-                            0.0
-                        };
-                        if t.is_finite() {
-                            t
-                        } else {
-                            0.0
-                        }
-                    })
-                    .collect();
-                let job = ProfileJob {
-                    obj: &obj,
-                    space: &space,
-                    spec: &specs[j],
-                    z_hat: &z,
-                    cost_hat: opt.cost,
-                    threshold,
-                    lm: &opts.lm,
-                    opts: &opts.profile,
-                    tangent,
-                };
-                let h0 = if probe_se[j].is_finite() {
-                    probe_se[j]
-                } else {
-                    0.1 * space.typ[j]
-                };
-                let out = job.run(j, h0);
-                let d = done.fetch_add(1, Ordering::Relaxed) + 1;
-                progress(Progress {
-                    phase: Phase::Profile,
-                    done: d,
-                    total: p,
-                });
-                Some(out)
-            })
-            .collect()
-    } else {
-        vec![None; p]
-    };
-    evaluations += profiles.iter().flatten().map(|(_, e)| e).sum::<usize>();
-    let profiles: Vec<Option<Profile>> =
-        profiles.into_iter().map(|o| o.map(|(pr, _)| pr)).collect();
+    flags
+}
 
-    // 5. Flags and per-parameter reports.
-    let values = params.to_external(&z);
-    let dvdz = params.dexternal_dinternal(&z);
+/// Stage 4: the profile of every free parameter (in parallel across parameters), with the
+/// residual evaluations each took.
+fn profiles(
+    s: &Setup,
+    opt: &LmOutcome,
+    unc: &Uncertainty,
+    opts: &FitOptions,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Vec<Option<(Profile, usize)>> {
+    let p = s.p;
+    progress(Progress {
+        phase: Phase::Profile,
+        done: 0,
+        total: p,
+    });
+    let done = AtomicUsize::new(0);
+    (0..p)
+        .into_par_iter()
+        .map(|j| {
+            let job = ProfileJob {
+                obj: &s.obj,
+                space: &s.space,
+                spec: &s.specs[j],
+                z_hat: &opt.z,
+                cost_hat: opt.cost,
+                threshold: unc.threshold,
+                lm: &opts.lm,
+                opts: &opts.profile,
+                tangent: unc.tangent(j),
+            };
+            let h0 = if unc.probe_se[j].is_finite() {
+                unc.probe_se[j]
+            } else {
+                0.1 * s.space.typ[j]
+            };
+            let out = job.run(j, h0);
+            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+            progress(Progress {
+                phase: Phase::Profile,
+                done: d,
+                total: p,
+            });
+            Some(out)
+        })
+        .collect()
+}
+
+/// Stage 5a: flags of the estimate's structure: parameters at a bound, singular directions,
+/// highly correlated pairs.
+fn structure_flags(
+    s: &Setup,
+    at: &AtOptimum,
+    unc: &Uncertainty,
+    values: &[f64],
+    opts: &FitOptions,
+) -> Vec<Flag> {
+    let (p, keys) = (s.p, &s.keys);
+    let mut flags = Vec::new();
     for j in 0..p {
-        if let Some(side) = at_bound[j] {
+        if let Some(side) = at.at_bound[j] {
             flags.push(Flag::AtBound {
                 symbol: keys[j].clone(),
                 side,
@@ -520,19 +727,15 @@ fn fit_inner(
             });
         }
     }
-    for (cols, ratio) in &ana.directions {
+    for (cols, ratio) in &unc.ana.directions {
         flags.push(Flag::SingularDirection {
-            symbols: cols.iter().map(|&a| keys[interior[a]].clone()).collect(),
+            symbols: cols.iter().map(|&a| keys[at.interior[a]].clone()).collect(),
             singular_value_ratio: *ratio,
         });
     }
-    let corr = |a: usize, b: usize| -> Option<f64> {
-        (valid[a] && valid[b])
-            .then(|| (cov[a][b] / (cov[a][a] * cov[b][b]).sqrt()).clamp(-1.0, 1.0))
-    };
     for a in 0..p {
         for b in a + 1..p {
-            if let Some(c) = corr(a, b) {
+            if let Some(c) = unc.corr(a, b) {
                 if c.abs() > opts.corr_threshold {
                     flags.push(Flag::HighCorrelation {
                         symbol: keys[a].clone(),
@@ -543,123 +746,156 @@ fn fit_inner(
             }
         }
     }
-    let mut details = Vec::with_capacity(p);
-    for j in 0..p {
+    flags
+}
+
+/// The flags of one parameter's profile (flat, open sides not explained by a bound, a lower
+/// cost than the optimum); whether it is flat.
+fn profile_flags(
+    key: &str,
+    pr: &Profile,
+    at_bound: Option<Side>,
+    threshold: f64,
+    flags: &mut Vec<Flag>,
+) -> bool {
+    let flat = pr.lower.crossed().is_none() && pr.upper.crossed().is_none();
+    if flat {
+        flags.push(Flag::FlatProfile {
+            symbol: key.to_string(),
+        });
+    } else {
+        for (side, end) in [(Side::Lower, &pr.lower), (Side::Upper, &pr.upper)] {
+            let explained = at_bound == Some(side) && matches!(end, ProfileEnd::Bound { .. });
+            if end.crossed().is_none() && !explained {
+                flags.push(Flag::OpenInterval {
+                    symbol: key.to_string(),
+                    side,
+                });
+            }
+        }
+    }
+    if pr.min_delta_cost < -1e-3 * threshold {
+        flags.push(Flag::ProfileLowerCost {
+            symbol: key.to_string(),
+            delta_cost: pr.min_delta_cost,
+        });
+    }
+    flat
+}
+
+/// Stage 5b: the report of every free parameter, adding its profile's flags.
+fn param_reports(
+    s: &Setup,
+    at: &AtOptimum,
+    unc: &Uncertainty,
+    profiles: &[Option<Profile>],
+    values: &[f64],
+    dvdz: &[f64],
+    flags: &mut Vec<Flag>,
+) -> Vec<ParamReport> {
+    let mut details = Vec::with_capacity(s.p);
+    for j in 0..s.p {
         let prof = &profiles[j];
         let ci = match prof {
             Some(pr) => [pr.lower.crossed(), pr.upper.crossed()],
             None => [None, None],
         };
-        let flat = prof
-            .as_ref()
-            .is_some_and(|_| ci[0].is_none() && ci[1].is_none());
-        if let Some(pr) = prof {
-            if flat {
-                flags.push(Flag::FlatProfile {
-                    symbol: keys[j].clone(),
-                });
-            } else {
-                for (side, end) in [(Side::Lower, &pr.lower), (Side::Upper, &pr.upper)] {
-                    let explained =
-                        at_bound[j] == Some(side) && matches!(end, ProfileEnd::Bound { .. });
-                    if end.crossed().is_none() && !explained {
-                        flags.push(Flag::OpenInterval {
-                            symbol: keys[j].clone(),
-                            side,
-                        });
-                    }
-                }
-            }
-            if pr.min_delta_cost < -1e-3 * threshold {
-                flags.push(Flag::ProfileLowerCost {
-                    symbol: keys[j].clone(),
-                    delta_cost: pr.min_delta_cost,
-                });
-            }
-        }
-        let singular = match interior.iter().position(|&i| i == j) {
-            Some(a) => ana.singular[a],
-            None => probe.singular[j],
+        let flat = match prof {
+            Some(pr) => profile_flags(&s.keys[j], pr, at.at_bound[j], unc.threshold, flags),
+            None => false,
         };
-        let stderr = (valid[j] && !flat).then(|| cov[j][j].sqrt() * dvdz[j].abs());
-        let s = &specs[j];
+        let singular = match at.interior.iter().position(|&i| i == j) {
+            Some(a) => unc.ana.singular[a],
+            None => unc.probe.singular[j],
+        };
+        let stderr = (unc.valid[j] && !flat).then(|| unc.cov[j][j].sqrt() * dvdz[j].abs());
+        let spec = &s.specs[j];
         details.push(ParamReport {
-            key: keys[j].clone(),
-            symbol: s.symbol.clone(),
-            group: s.group.clone(),
+            key: s.keys[j].clone(),
+            symbol: spec.symbol.clone(),
+            group: spec.group.clone(),
             value: values[j],
-            scale: s.scale,
-            lower: s.lower,
-            upper: s.upper,
-            at_bound: at_bound[j],
+            scale: spec.scale,
+            lower: spec.lower,
+            upper: spec.upper,
+            at_bound: at.at_bound[j],
             stderr,
             ci95: ci,
             identifiable: !singular && !flat,
             profile: prof.clone(),
         });
     }
+    details
+}
 
-    // 6. Assemble.
+/// What stage 5 produced, for [`assemble`].
+struct Assembly {
+    values: Vec<f64>,
+    dvdz: Vec<f64>,
+    flags: Vec<Flag>,
+    details: Vec<ParamReport>,
+    evaluations: usize,
+    multistart: Option<MultiStartSummary>,
+}
+
+/// Stage 6: the serialisable result.
+fn assemble(s: &Setup, opt: LmOutcome, unc: Uncertainty, a: Assembly) -> FitResult {
+    let p = s.p;
+    let keys = &s.keys;
     let mut parameters = BTreeMap::new();
-    for s in params.specs() {
-        parameters.insert(s.key(), s.value);
+    for spec in s.params.specs() {
+        parameters.insert(spec.key(), spec.value);
     }
-    for (k, v) in keys.iter().zip(&values) {
+    for (k, v) in keys.iter().zip(&a.values) {
         parameters.insert(k.clone(), *v);
     }
     let correlation = SymMatrix {
         symbols: keys.clone(),
         matrix: (0..p)
-            .map(|a| (0..p).map(|b| corr(a, b)).collect())
+            .map(|i| (0..p).map(|j| unc.corr(i, j)).collect())
             .collect(),
     };
+    let (valid, cov, dvdz) = (&unc.valid, &unc.cov, &a.dvdz);
     let covariance = SymMatrix {
         symbols: keys.clone(),
         matrix: (0..p)
-            .map(|a| {
+            .map(|i| {
                 (0..p)
-                    .map(|b| (valid[a] && valid[b]).then(|| cov[a][b] * dvdz[a] * dvdz[b]))
+                    .map(|j| (valid[i] && valid[j]).then(|| cov[i][j] * dvdz[i] * dvdz[j]))
                     .collect()
             })
             .collect(),
     };
-    let multistart = opts.multistart.as_ref().map(|ms| {
-        multistart::summarise(
-            params,
-            &space,
-            &starts,
-            &runs,
-            best,
-            threshold,
-            ms.cluster_tol,
-        )
-    });
-    Ok(FitResult {
-        stderr: details.iter().map(|d| (d.key.clone(), d.stderr)).collect(),
-        ci95: details.iter().map(|d| (d.key.clone(), d.ci95)).collect(),
+    FitResult {
+        stderr: a
+            .details
+            .iter()
+            .map(|d| (d.key.clone(), d.stderr))
+            .collect(),
+        ci95: a.details.iter().map(|d| (d.key.clone(), d.ci95)).collect(),
         parameters,
-        free: keys,
+        free: keys.clone(),
         correlation,
         covariance,
-        flags,
-        details,
+        flags: a.flags,
+        details: a.details,
         cost: opt.cost,
-        n_data: n,
-        n_eff,
-        rank,
-        dof,
-        s2,
-        inflation,
-        quantile,
-        profile_threshold: threshold,
+        n_data: s.n,
+        n_eff: unc.n_eff,
+        rank: unc.ana.rank,
+        dof: unc.dof,
+        s2: unc.s2,
+        inflation: unc.inflation,
+        quantile: unc.quantile,
+        profile_threshold: unc.threshold,
         converged: opt.status.converged(),
         iterations: opt.iterations,
         status: opt.status.message().to_string(),
-        evaluations,
-        blocks: block_reports,
-        multistart,
+        evaluations: a.evaluations,
+        blocks: unc.block_reports,
+        multistart: a.multistart,
         residuals: opt.r,
-    })
+    }
 }
 
 #[cfg(test)]

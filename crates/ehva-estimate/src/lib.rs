@@ -2,16 +2,18 @@
 //!
 //! Generic over a residual function ([`Problem`]): the caller supplies weighted residuals
 //! `r_i = (model_i - data_i) / sigma_i` for the free parameters of a [`ParamSet`], grouped
-//! in contiguous [`Block`]s (run x channel). The crate then does what a careful
-//! system-identification engineer would do, and prints nothing (progress goes to a callback).
+//! in contiguous [`Block`]s (e.g. experiment x measured channel). The crate then does what a
+//! careful system-identification engineer would do, and prints nothing (progress goes to a
+//! callback). It reads like `lmfit` or `argmin`: a solver that knows nothing of the model
+//! behind the residuals.
 //!
 //! ## Methods and formulas
 //! * **Weights** ([`noise`]): per-channel `sigma` from the MAD of second differences,
 //!   `sigma = 1.4826 MAD(y_{i+1} - 2 y_i + y_{i-1}) / sqrt 6` (the smooth signal cancels), or
 //!   from a preliminary fit's residuals, `sqrt(SSR_c / (n_c - p_c))`.
 //! * **Parameters** ([`ParamSpec`]): value, bounds, free/fixed, [`Scale::Linear`] or
-//!   [`Scale::Log`] (optimised as `ln v`), optional group tag for per-run parameters (key
-//!   `symbol@group`).
+//!   [`Scale::Log`] (optimised as `ln v`), optional group tag for parameters estimated once
+//!   per group of data (key `symbol@group`).
 //! * **Cost**: `S = sum r_i^2` (no factor 1/2) everywhere: `FitResult::cost`, profiles,
 //!   multi-start.
 //! * **Solver** ([`lm`]): Levenberg-Marquardt with Marquardt (MINPACK) scaling, SVD step,
@@ -46,10 +48,15 @@
 //!   below the optimum, not converged. Standard errors are withheld (`None`) at bounds, in
 //!   singular directions and for flat profiles.
 //! * **Information criteria** ([`stats`]): `ln L = -(n_eff/2)(ln(2 pi S/n) + 1)`,
-//!   `AIC = -2 ln L + 2k`, `BIC = -2 ln L + k ln n_eff`.
+//!   `AIC = -2 ln L + 2k`, `BIC = -2 ln L + k ln n_eff`; likelihood-ratio tails (`chi^2` from
+//!   the incomplete gamma function, the chi-bar-square mixture of a null on a bound).
+//! * **Pipeline** ([`fit()`]): validate the options, local run(s), the Jacobian at the
+//!   optimum, covariance, profiles, flags, the assembled [`FitResult`]; each a named stage in
+//!   `fit.rs`.
 //!
-//! The crate knows nothing of valves and depends on no other ehva crate: the dataset's
-//! problem (runs, channels, weights, bounds per device kind) is `ehva-model`'s.
+//! The crate depends on no other ehva crate and on nothing of the models it fits: in the
+//! workbench, `ehva-model` builds the problem (a dataset's runs and channels, their weights and
+//! bounds) and hands it over as a [`Problem`].
 //!
 //! Deterministic: the same inputs and seed give bitwise the same result with any thread count
 //! (parallel work is only ever mapped and collected in order, never reduced in parallel).

@@ -125,46 +125,146 @@ pub(crate) fn minimize(
     fixed: &[bool],
     opts: &LmOptions,
 ) -> Result<LmOutcome, EvalError> {
-    let m = z0.len();
-    let n = obj.n_res();
-    let mut z = z0.to_vec();
-    space.clamp(&mut z);
-    let mut r = vec![0.0; n];
-    obj.eval(&z, &mut r)?;
-    let mut cost = sum_sq(&r);
-    let mut evaluations = 1;
-    let cols: Vec<usize> = (0..m).filter(|&j| !fixed[j]).collect();
-    let mut diag = vec![0.0f64; m];
-    let mut lambda = opts.lambda_init.max(LAMBDA_MIN);
-    let mut nu = 2.0;
-    let mut iterations = 0;
-    let mut rt = vec![0.0; n];
+    let mut run = Run::start(obj, space, z0, fixed, opts)?;
+    let status = loop {
+        if let Some(status) = run.iterate() {
+            break status;
+        }
+    };
+    Ok(LmOutcome {
+        z: run.z,
+        r: run.r,
+        cost: run.cost,
+        iterations: run.iterations,
+        evaluations: run.evaluations,
+        status,
+    })
+}
 
-    let status = 'outer: loop {
-        if cost <= f64::MIN_POSITIVE {
-            break LmStatus::ZeroResidual;
+/// A local run between iterations: the current point, its residuals, and the damping state.
+struct Run<'a> {
+    obj: &'a dyn Residuals,
+    space: &'a Space,
+    opts: &'a LmOptions,
+    z: Vec<f64>,
+    r: Vec<f64>,
+    cost: f64,
+    evaluations: usize,
+    iterations: usize,
+    /// The coordinates that move (not `fixed`).
+    cols: Vec<usize>,
+    /// Marquardt scaling: the largest column norm seen so far, per coordinate.
+    diag: Vec<f64>,
+    lambda: f64,
+    nu: f64,
+    /// Residuals at the trial point.
+    rt: Vec<f64>,
+}
+
+/// The linear model of one iteration: the Jacobian, the coordinates that take the step, and
+/// the SVD of the scaled Jacobian that gives the damped step for any `lambda`.
+struct Linear {
+    jm: DMatrix<f64>,
+    rv: DVector<f64>,
+    /// Indices into `cols` of the coordinates not held by the active set.
+    act: Vec<usize>,
+    /// Their Marquardt scales.
+    d: Vec<f64>,
+    s: DVector<f64>,
+    vt: DMatrix<f64>,
+    utr: DVector<f64>,
+    /// What the undamped Gauss-Newton step would gain (linear model).
+    gn_gain: f64,
+    /// Largest move per coordinate.
+    caps: Vec<f64>,
+    xnorm: f64,
+}
+
+/// A projected trial step.
+struct Trial {
+    z: Vec<f64>,
+    /// Scaled length of the projected step.
+    pnorm: f64,
+    /// Predicted reduction of the cost.
+    pred: f64,
+}
+
+impl<'a> Run<'a> {
+    fn start(
+        obj: &'a dyn Residuals,
+        space: &'a Space,
+        z0: &[f64],
+        fixed: &[bool],
+        opts: &'a LmOptions,
+    ) -> Result<Self, EvalError> {
+        let m = z0.len();
+        let n = obj.n_res();
+        let mut z = z0.to_vec();
+        space.clamp(&mut z);
+        let mut r = vec![0.0; n];
+        obj.eval(&z, &mut r)?;
+        let cost = sum_sq(&r);
+        Ok(Run {
+            obj,
+            space,
+            opts,
+            z,
+            r,
+            cost,
+            evaluations: 1,
+            iterations: 0,
+            cols: (0..m).filter(|&j| !fixed[j]).collect(),
+            diag: vec![0.0f64; m],
+            lambda: opts.lambda_init.max(LAMBDA_MIN),
+            nu: 2.0,
+            rt: vec![0.0; n],
+        })
+    }
+
+    /// One outer iteration (a Jacobian and the damped steps from it); `Some` when the run
+    /// stops.
+    fn iterate(&mut self) -> Option<LmStatus> {
+        if self.cost <= f64::MIN_POSITIVE {
+            return Some(LmStatus::ZeroResidual);
         }
-        if cols.is_empty() {
-            break LmStatus::GradientTolerance;
+        if self.cols.is_empty() {
+            return Some(LmStatus::GradientTolerance);
         }
-        if iterations >= opts.max_iterations {
-            break LmStatus::MaxIterations;
+        if self.iterations >= self.opts.max_iterations {
+            return Some(LmStatus::MaxIterations);
         }
-        let jac = match fd::jacobian(obj, space, &z, &r, &cols, &opts.fd) {
+        let jac = match fd::jacobian(
+            self.obj,
+            self.space,
+            &self.z,
+            &self.r,
+            &self.cols,
+            &self.opts.fd,
+        ) {
             Ok(j) => j,
-            Err(_) => break LmStatus::JacobianFailed,
+            Err(_) => return Some(LmStatus::JacobianFailed),
         };
-        evaluations += jac.evaluations;
-        iterations += 1;
-        let jm = jac.matrix;
+        self.evaluations += jac.evaluations;
+        self.iterations += 1;
+        match self.linearise(jac.matrix) {
+            Ok(lin) => self.damped_steps(&lin),
+            Err(status) => Some(status),
+        }
+    }
+
+    /// The linear model at the current point: updates the scaling, applies the active set
+    /// and the gradient test (`Err` = the run stops), and decomposes the scaled Jacobian.
+    fn linearise(&mut self, jm: DMatrix<f64>) -> Result<Linear, LmStatus> {
+        let (space, opts, z, cols) = (self.space, self.opts, &self.z, &self.cols);
+        let n = self.r.len();
         let k = cols.len();
         let cn: Vec<f64> = (0..k).map(|c| jm.column(c).norm()).collect();
         for c in 0..k {
-            diag[cols[c]] = diag[cols[c]].max(cn[c]);
+            self.diag[cols[c]] = self.diag[cols[c]].max(cn[c]);
         }
-        let rv = DVector::from_column_slice(&r);
+        let rv = DVector::from_column_slice(&self.r);
         let g = jm.tr_mul(&rv);
-        let rnorm = cost.sqrt();
+        let rnorm = self.cost.sqrt();
         // Active set: at a bound with the descent direction -g pointing out of the box.
         let act: Vec<usize> = (0..k)
             .filter(|&c| {
@@ -185,12 +285,12 @@ pub(crate) fn minimize(
             })
             .fold(0.0, f64::max);
         if act.is_empty() || gcos <= opts.gtol {
-            break LmStatus::GradientTolerance;
+            return Err(LmStatus::GradientTolerance);
         }
         let d: Vec<f64> = act
             .iter()
             .map(|&c| {
-                let dj = diag[cols[c]];
+                let dj = self.diag[cols[c]];
                 if dj > 0.0 {
                     dj
                 } else {
@@ -202,17 +302,16 @@ pub(crate) fn minimize(
         let svd = js.svd(true, true);
         let (u, vt) = match (svd.u, svd.v_t) {
             (Some(u), Some(vt)) => (u, vt),
-            _ => break LmStatus::JacobianFailed,
+            _ => return Err(LmStatus::JacobianFailed),
         };
         let s = svd.singular_values;
         let utr = u.tr_mul(&rv);
-        // what the undamped Gauss-Newton step would gain (linear model)
         let smax = s.iter().cloned().fold(0.0, f64::max);
         let gn_gain: f64 = (0..s.len())
             .filter(|&i| s[i] > 1e-12 * smax)
             .map(|i| utr[i] * utr[i])
             .sum();
-        let caps: Vec<f64> = (0..m)
+        let caps: Vec<f64> = (0..z.len())
             .map(|j| {
                 let w = space.hi[j] - space.lo[j];
                 let w = if w.is_finite() {
@@ -231,79 +330,107 @@ pub(crate) fn minimize(
             .map(|(a, &c)| (d[a] * z[cols[c]]).powi(2))
             .sum::<f64>()
             .sqrt();
+        Ok(Linear {
+            jm,
+            rv,
+            act,
+            d,
+            s,
+            vt,
+            utr,
+            gn_gain,
+            caps,
+            xnorm,
+        })
+    }
 
+    /// The damped step at the current `lambda`, capped per coordinate and projected onto the
+    /// box, with its predicted reduction.
+    fn trial(&self, lin: &Linear) -> Trial {
+        let (z, cols, lambda) = (&self.z, &self.cols, self.lambda);
+        let (s, utr, act, d) = (&lin.s, &lin.utr, &lin.act, &lin.d);
+        let w = DVector::from_fn(s.len(), |i, _| s[i] / (s[i] * s[i] + lambda) * utr[i]);
+        let step = -(lin.vt.tr_mul(&w));
+        let dz: Vec<f64> = (0..act.len()).map(|a| step[a] / d[a]).collect();
+        let over = act
+            .iter()
+            .enumerate()
+            .map(|(a, &c)| dz[a].abs() / lin.caps[cols[c]])
+            .fold(0.0, f64::max);
+        let shrink = if over > 1.0 { 1.0 / over } else { 1.0 };
+        let mut zt = z.clone();
+        for (a, &c) in act.iter().enumerate() {
+            zt[cols[c]] += shrink * dz[a];
+        }
+        self.space.clamp(&mut zt);
+        let p: Vec<f64> = act.iter().map(|&c| zt[cols[c]] - z[cols[c]]).collect();
+        let pnorm = p
+            .iter()
+            .zip(d)
+            .map(|(pa, da)| (pa * da).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let mut linear = lin.rv.clone();
+        for (a, &c) in act.iter().enumerate() {
+            linear.axpy(p[a], &lin.jm.column(c), 1.0);
+        }
+        Trial {
+            z: zt,
+            pnorm,
+            pred: self.cost - linear.norm_squared(),
+        }
+    }
+
+    /// Trial steps with rising damping until one is accepted (`None`: next iteration) or the
+    /// run stops.
+    fn damped_steps(&mut self, lin: &Linear) -> Option<LmStatus> {
+        let opts = self.opts;
         loop {
-            let w = DVector::from_fn(s.len(), |i, _| s[i] / (s[i] * s[i] + lambda) * utr[i]);
-            let step = -(vt.tr_mul(&w));
-            let dz: Vec<f64> = (0..act.len()).map(|a| step[a] / d[a]).collect();
-            let over = act
-                .iter()
-                .enumerate()
-                .map(|(a, &c)| dz[a].abs() / caps[cols[c]])
-                .fold(0.0, f64::max);
-            let shrink = if over > 1.0 { 1.0 / over } else { 1.0 };
-            let mut zt = z.clone();
-            for (a, &c) in act.iter().enumerate() {
-                zt[cols[c]] += shrink * dz[a];
-            }
-            space.clamp(&mut zt);
-            let p: Vec<f64> = act.iter().map(|&c| zt[cols[c]] - z[cols[c]]).collect();
-            let pnorm = p
-                .iter()
-                .zip(&d)
-                .map(|(pa, da)| (pa * da).powi(2))
-                .sum::<f64>()
-                .sqrt();
-            let mut lin = rv.clone();
-            for (a, &c) in act.iter().enumerate() {
-                lin.axpy(p[a], &jm.column(c), 1.0);
-            }
-            let pred = cost - lin.norm_squared();
-            evaluations += 1;
-            if obj.eval(&zt, &mut rt).is_ok() {
-                let cost_t = sum_sq(&rt);
-                let rho = if pred > 0.0 {
-                    (cost - cost_t) / pred
+            let trial = self.trial(lin);
+            self.evaluations += 1;
+            if self.obj.eval(&trial.z, &mut self.rt).is_ok() {
+                let cost_t = sum_sq(&self.rt);
+                let rho = if trial.pred > 0.0 {
+                    (self.cost - cost_t) / trial.pred
                 } else {
                     -1.0
                 };
-                if rho > 1e-4 && cost_t < cost {
-                    let actred = cost - cost_t;
-                    let cost_old = cost;
-                    z = zt;
-                    std::mem::swap(&mut r, &mut rt);
-                    cost = cost_t;
-                    lambda = (lambda * (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3)))
-                        .max(LAMBDA_MIN);
-                    nu = 2.0;
-                    if actred <= opts.ftol * cost_old
-                        && pred <= opts.ftol * cost_old
-                        && gn_gain <= 10.0 * opts.ftol * cost_old
-                    {
-                        break 'outer LmStatus::CostTolerance;
-                    }
-                    if pnorm <= opts.xtol * (xnorm + opts.xtol) {
-                        break 'outer LmStatus::StepTolerance;
-                    }
-                    continue 'outer;
+                if rho > 1e-4 && cost_t < self.cost {
+                    return self.accept(trial, cost_t, rho, lin);
                 }
             }
-            lambda *= nu;
-            nu *= 2.0;
-            if pnorm <= opts.xtol * (xnorm + opts.xtol) {
-                break 'outer LmStatus::StepTolerance;
+            self.lambda *= self.nu;
+            self.nu *= 2.0;
+            if trial.pnorm <= opts.xtol * (lin.xnorm + opts.xtol) {
+                return Some(LmStatus::StepTolerance);
             }
-            if lambda > LAMBDA_MAX {
-                break 'outer LmStatus::DampingOverflow;
+            if self.lambda > LAMBDA_MAX {
+                return Some(LmStatus::DampingOverflow);
             }
         }
-    };
-    Ok(LmOutcome {
-        z,
-        r,
-        cost,
-        iterations,
-        evaluations,
-        status,
-    })
+    }
+
+    /// Moves to an accepted trial point (its residuals are in `rt`), relaxes the damping
+    /// (Nielsen) and applies the cost and step tests.
+    fn accept(&mut self, trial: Trial, cost_t: f64, rho: f64, lin: &Linear) -> Option<LmStatus> {
+        let opts = self.opts;
+        let actred = self.cost - cost_t;
+        let cost_old = self.cost;
+        self.z = trial.z;
+        std::mem::swap(&mut self.r, &mut self.rt);
+        self.cost = cost_t;
+        self.lambda =
+            (self.lambda * (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3))).max(LAMBDA_MIN);
+        self.nu = 2.0;
+        if actred <= opts.ftol * cost_old
+            && trial.pred <= opts.ftol * cost_old
+            && lin.gn_gain <= 10.0 * opts.ftol * cost_old
+        {
+            return Some(LmStatus::CostTolerance);
+        }
+        if trial.pnorm <= opts.xtol * (lin.xnorm + opts.xtol) {
+            return Some(LmStatus::StepTolerance);
+        }
+        None
+    }
 }

@@ -90,7 +90,7 @@ mod tests {
         let y: Vec<f64> = (0..n)
             .map(|i| {
                 let t = i as f64 / n as f64;
-                // smooth signal with two steps (a lift trace has edges)
+                // smooth signal with two steps (a measured trace may have edges)
                 let step = if (0.3..0.6).contains(&t) { 5.0 } else { 0.0 };
                 10.0 * (6.0 * t).sin() + step + sigma * rng.normal()
             })

@@ -22,7 +22,7 @@ pub enum Scale {
 /// One parameter: symbol, value, bounds, scale, free or fixed, optional group tag.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ParamSpec {
-    /// MODEL.md section 5 (or section 4) symbol.
+    /// The parameter's name in the caller's model.
     pub symbol: String,
     /// External value: the starting value when free, the value used when fixed.
     pub value: f64,
@@ -32,8 +32,9 @@ pub struct ParamSpec {
     pub upper: f64,
     pub scale: Scale,
     pub free: bool,
-    /// Optional tag (e.g. a run name) for per-run parameters: the parameter's key becomes
-    /// `symbol@group`, so one symbol may appear once per group. `None` = shared by all runs.
+    /// Optional tag (e.g. an experiment's name) for parameters that are estimated once per
+    /// group of data: the parameter's key becomes `symbol@group`, so one symbol may appear
+    /// once per group. `None` = shared by all the data.
     pub group: Option<String>,
 }
 

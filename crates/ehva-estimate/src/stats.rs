@@ -1,4 +1,11 @@
-//! Distribution quantiles, autocorrelation and effective sample size, information criteria.
+//! Distribution quantiles and tails, autocorrelation and effective sample size, information
+//! criteria.
+//!
+//! * [`chi2_sf`]: `P(chi2_k > x)` from the regularised upper incomplete gamma function
+//!   [`gamma_q`] `Q(k/2, x/2)` (series below `a + 1`, Lentz continued fraction above; ~1e-14).
+//! * [`chibar_p`]: the p-value of a likelihood ratio whose null sits on a bound of the
+//!   parameter space (Self and Liang 1987).
+//! * [`student_t_quantile`] from the incomplete beta function, [`normal_quantile`] (Acklam).
 
 /// Lag-1 autocorrelation of `x` about its mean,
 /// `rho = sum (x_t - m)(x_{t+1} - m) / sum (x_t - m)^2`; 0 for fewer than 3 samples or a
@@ -253,6 +260,88 @@ pub fn student_t_quantile(p: f64, nu: f64) -> f64 {
     0.5 * (lo + hi)
 }
 
+/// Regularised upper incomplete gamma `Q(a, x) = Gamma(a, x) / Gamma(a)`, `a > 0`, `x >= 0`.
+pub fn gamma_q(a: f64, x: f64) -> f64 {
+    if x <= 0.0 {
+        return 1.0;
+    }
+    let ln_pre = -x + a * x.ln() - ln_gamma(a);
+    if x < a + 1.0 {
+        // series for P(a, x)
+        let mut sum = 1.0 / a;
+        let mut term = sum;
+        let mut ap = a;
+        for _ in 0..10_000 {
+            ap += 1.0;
+            term *= x / ap;
+            sum += term;
+            if term.abs() < sum.abs() * 1e-16 {
+                break;
+            }
+        }
+        (1.0 - sum * ln_pre.exp()).clamp(0.0, 1.0)
+    } else {
+        // continued fraction for Q(a, x) (modified Lentz)
+        let tiny = 1e-300;
+        let mut b = x + 1.0 - a;
+        let mut c = 1.0 / tiny;
+        let mut d = 1.0 / b;
+        let mut h = d;
+        for i in 1..10_000 {
+            let an = -(i as f64) * (i as f64 - a);
+            b += 2.0;
+            d = an * d + b;
+            if d.abs() < tiny {
+                d = tiny;
+            }
+            c = b + an / c;
+            if c.abs() < tiny {
+                c = tiny;
+            }
+            d = 1.0 / d;
+            let del = d * c;
+            h *= del;
+            if (del - 1.0).abs() < 1e-16 {
+                break;
+            }
+        }
+        (ln_pre.exp() * h).clamp(0.0, 1.0)
+    }
+}
+
+/// `P(chi2_k > x)`; `k = 0` is the point mass at zero (0 for `x > 0`, 1 otherwise).
+pub fn chi2_sf(x: f64, k: usize) -> f64 {
+    if k == 0 {
+        return if x > 0.0 { 0.0 } else { 1.0 };
+    }
+    if x.is_nan() {
+        return f64::NAN;
+    }
+    gamma_q(0.5 * k as f64, 0.5 * x.max(0.0))
+}
+
+/// p-value of a likelihood ratio `lr` for a nested model with `k` extra parameters.
+///
+/// `boundary`: the primary parameter's null sits on a bound of the parameter space (Self and
+/// Liang 1987). Then the chi-bar-square mixture `0.5 P(chi2_{k-1} > LR) + 0.5 P(chi2_k > LR)`
+/// (`chi2_0` is the point mass at 0; for `k = 1` that is `0.5 P(chi2_1 > LR)`); otherwise
+/// `P(chi2_k > LR)`. Shape parameters that vanish with the primary one (Davies' problem) are
+/// counted as ordinary degrees of freedom: an approximation on the conservative side of the
+/// naive `0.5 chi2_1`.
+pub fn chibar_p(lr: f64, k: usize, boundary: bool) -> f64 {
+    if lr.is_nan() {
+        return f64::NAN;
+    }
+    if lr <= 0.0 {
+        return 1.0;
+    }
+    if boundary {
+        0.5 * chi2_sf(lr, k.saturating_sub(1)) + 0.5 * chi2_sf(lr, k)
+    } else {
+        chi2_sf(lr, k)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -304,5 +393,48 @@ mod tests {
         assert!((bic(ssr, n, 100.0, 3) - (-2.0 * l + 3.0 * 100f64.ln())).abs() < 1e-12);
         // half the effective samples: half the log-likelihood
         assert!((gaussian_loglik(ssr, n, 50.0) - 0.5 * l).abs() < 1e-12);
+    }
+
+    #[test]
+    fn chi2_tail_matches_tables() {
+        // chi2_1: 3.841 -> 0.05, 6.635 -> 0.01; chi2_2: 5.991 -> 0.05; chi2_10: 18.307 -> 0.05
+        assert!((chi2_sf(3.841_458_820_694_124, 1) - 0.05).abs() < 1e-9);
+        assert!((chi2_sf(6.634_896_601_021_214, 1) - 0.01).abs() < 1e-9);
+        assert!((chi2_sf(5.991_464_547_107_979, 2) - 0.05).abs() < 1e-9);
+        assert!((chi2_sf(18.307_038_053_275_146, 10) - 0.05).abs() < 1e-9);
+        assert!((chi2_sf(2.0, 2) - (-1.0f64).exp()).abs() < 1e-14);
+        assert_eq!(chi2_sf(0.0, 3), 1.0);
+        assert_eq!(chi2_sf(1.0, 0), 0.0);
+        assert!(chi2_sf(400.0, 1) < 1e-80);
+    }
+
+    #[test]
+    fn chibar_halves_the_one_parameter_tail() {
+        let lr = 3.841_458_820_694_124;
+        assert!((chibar_p(lr, 1, true) - 0.025).abs() < 1e-9);
+        assert!((chibar_p(lr, 1, false) - 0.05).abs() < 1e-9);
+        // k = 2: mixture of chi2_1 and chi2_2
+        let p = chibar_p(5.0, 2, true);
+        assert!((p - 0.5 * (chi2_sf(5.0, 1) + chi2_sf(5.0, 2))).abs() < 1e-15);
+        assert_eq!(chibar_p(0.0, 1, true), 1.0);
+        assert_eq!(chibar_p(-1e-9, 2, true), 1.0);
+    }
+
+    /// Under the null of a bound-constrained one-parameter effect, `LR = max(0, z)^2` for
+    /// `z ~ N(0, 1)`: the chi-bar p-value is then uniform on (0, 0.5] plus mass 1/2 at 1.
+    #[test]
+    fn chibar_is_calibrated_for_a_bounded_mean() {
+        let mut rng = Rng::seed(3);
+        let trials = 20_000;
+        let mut rejections = 0;
+        for _ in 0..trials {
+            let z: f64 = rng.normal();
+            let lr = z.max(0.0).powi(2);
+            if chibar_p(lr, 1, true) < 0.05 {
+                rejections += 1;
+            }
+        }
+        let rate = rejections as f64 / trials as f64;
+        assert!((rate - 0.05).abs() < 0.006, "rejection rate {rate}");
     }
 }

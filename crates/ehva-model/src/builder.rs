@@ -74,6 +74,9 @@ pub enum BuildError {
 }
 
 /// Loads a dataset, checking `[device]` symbols against MODEL.md section 5.
+// The error names file, row and column (and the offending text); it is made at most once per
+// command, so its size costs nothing, and callers test for it by type (exit code 2).
+#[allow(clippy::result_large_err)]
 pub fn load_dataset(dir: &Path) -> Result<(Dataset, LoadReport), ehva_data::DataError> {
     let known = |s: &str| Params::is_symbol(s);
     let opts = ehva_data::LoadOptions {

@@ -6,7 +6,7 @@
 //! * [`runmodel`]: the model builder (defaults, then `[device]`, then a parameter file, then
 //!   each run's own settings), the required-conditions rule of every test kind, and the
 //!   prediction of every device and test kind as named channels (the device seam: a device
-//!   adds its file under `runmodel/` and one arm in [`runmodel::predict_from`]).
+//!   adds its file under `runmodel/` and one entry in the registry [`runmodel::device`]).
 //! * [`datafit`]: the weighted least-squares problem of a dataset's runs and channels
 //!   ([`datafit::DatasetProblem`]), noise weights, default free sets and the bound tables per
 //!   device kind, held-out evaluation, and the JSON / parameter-file / report forms a fit is

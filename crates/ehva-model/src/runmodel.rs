@@ -6,23 +6,33 @@
 //! values), then per run: `spring_preload_N` (overrides `F_0`, MODEL.md section 5) and an
 //! optional `[run.params]` table (`symbol = value`, for datasets whose runs differ in a
 //! known parameter, e.g. the valve mass in `seed001-table2`).
+//!
+//! The device seam ([`Device`], `runmodel/device.rs`): each device kind is one value behind one
+//! trait, in its own file, found by one registry ([`device`]). The free functions here
+//! ([`predict_from`], [`check_run`], [`effect_applies`], [`model_channels`], ...) are what the
+//! other crates call; they ask the registry, so a new device changes none of them.
 
 use std::collections::BTreeMap;
+use std::sync::OnceLock;
 
 use ehva_data::{Dataset, DeviceKind, InputKind, Run, TestKind};
 use ehva_sim::drive::{LiftOutput, LiftRun, SimOptions};
-use ehva_sim::statics::{self, StaticOutput, StaticRun, StaticTest, ValveKind};
+use ehva_sim::statics::StaticOutput;
 use ehva_sim::{Effect, EffectSet, Input, Params, ServovalveModel, SimError};
 
 mod conditions;
 pub use conditions::{check_dataset, check_run};
 
-// The device seam: one run model per device (or test family) beyond the single-acting drive
-// and the static stands; each file owns its device's predictions.
+mod device;
+pub use device::{device, devices, Device};
+
+// The devices, one file each (see `device.rs`).
 mod double;
 mod dynamic;
 pub use dynamic::effect_acts as dynamic_effect_acts;
 mod er;
+mod single;
+mod stand;
 
 /// Everything that defines a model apart from the data: parameters, switched-on effects, the
 /// servovalve level and the integrator settings.
@@ -172,19 +182,44 @@ impl Prediction {
 }
 
 /// Channels a model may predict for a test, in the order they are written: the union over the
-/// device kinds that perform the test (a device that does not predict one returns `None` for
-/// it from [`Prediction::channel`], e.g. `pB_Pa` of the single-acting drive).
+/// devices that perform the test ([`Device::channels`]), each device's order kept (a device
+/// that does not predict one returns `None` for it from [`Prediction::channel`], e.g. `pB_Pa`
+/// of the single-acting drive).
 pub fn model_channels(test: TestKind) -> &'static [&'static str] {
-    match test {
-        TestKind::LiftTrace => &["y_m", "pA_Pa", "pB_Pa", "x_m", "i_A"],
-        TestKind::BlockedLoadPressure => &["pl_Pa"],
-        TestKind::StepResponse => &["q_m3s", "x_m", "pd_Pa", "p1L_Pa", "p1D_Pa"],
-        TestKind::FrequencyResponse => &["amplitude_dB", "phase_deg"],
-        TestKind::NoLoadFlow | TestKind::InternalLeakage | TestKind::PressureFlow => &["q_m3s"],
-        // ER servovalve (MODEL.md 6, runmodel/er.rs)
-        TestKind::ErPressureDrop => &["dp_Pa"],
-        TestKind::FlowVsControlPressure | TestKind::FlowVsField => &["q_m3s"],
+    static UNION: OnceLock<Vec<Vec<&'static str>>> = OnceLock::new();
+    let union = UNION.get_or_init(|| {
+        TestKind::ALL
+            .into_iter()
+            .map(|t| channel_union(devices().map(|d| d.channels(t))))
+            .collect()
+    });
+    let k = TestKind::ALL
+        .iter()
+        .position(|&t| t == test)
+        .expect("TestKind::ALL lists every test");
+    &union[k]
+}
+
+/// The union of channel lists, in order: a channel one list adds goes right after its
+/// predecessor in that list (at the front when it has none).
+fn channel_union<'a>(lists: impl Iterator<Item = &'a [&'static str]>) -> Vec<&'static str> {
+    let mut out: Vec<&'static str> = Vec::new();
+    for list in lists {
+        for (i, &c) in list.iter().enumerate() {
+            if out.contains(&c) {
+                continue;
+            }
+            let at = match i {
+                0 => 0,
+                _ => out
+                    .iter()
+                    .position(|&o| o == list[i - 1])
+                    .map_or(0, |k| k + 1),
+            };
+            out.insert(at, c);
+        }
     }
+    out
 }
 
 /// Channels that are both measured in `run` and predicted by the model: what a fit compares.
@@ -204,44 +239,59 @@ pub fn fitted_channels(run: &Run) -> Vec<&'static str> {
 }
 
 /// Whether effect `e` can act on a dataset of device kind `kind` (MODEL.md 4): the dynamic
-/// table on valve drives (lift traces), the static table on servovalve stands.
-/// This is the one rule; every command asks it.
+/// table on valve drives (lift traces), the static table on servovalve stands, each device's
+/// own rule ([`Device::effect_applies`]). This is the one rule; every command asks it.
 pub fn effect_applies(e: Effect, kind: DeviceKind) -> bool {
-    match kind {
-        DeviceKind::ValveDrive => e.domain().dynamic(),
-        // MODEL.md 3.4: the dynamic table except seat_compliance (not defined for this drive)
-        DeviceKind::ValveDriveDouble => e.domain().dynamic() && e != Effect::SeatCompliance,
-        // er_yield_stress is static but belongs to the ER valve (MODEL.md 6.4) alone
-        DeviceKind::ServovalveThreeWay => e.domain().static_() && e != Effect::ErYieldStress,
-        // MODEL.md 1.4.2: the servovalve-dynamics effects act on its dynamic tests
-        DeviceKind::ServovalveFourWay => {
-            (e.domain().static_() && e != Effect::ErYieldStress)
-                || e.domain() == ehva_sim::Domain::Servo
-        }
-        DeviceKind::ServovalveEr => er::effect_applies(e),
+    device(kind).effect_applies(e)
+}
+
+/// Whether effect `e` can be simulated on `run` of a `kind` dataset with servovalve model
+/// `servovalve`: [`effect_applies`] to the dataset, and not at its null on this run. The
+/// two-stage model (MODEL.md 1.3) has no flow-force terms; on the dynamic servovalve tests only
+/// some effects act ([`dynamic_effect_acts`], MODEL.md 1.4.2), and the servovalve-dynamics
+/// effects act on nothing else; `sensor_lag` needs the run's times (`t_s`) off a lift trace.
+pub fn effect_applies_to_run(
+    e: Effect,
+    run: &Run,
+    kind: DeviceKind,
+    servovalve: ServovalveModel,
+) -> bool {
+    if !effect_applies(e, kind) {
+        return false;
     }
+    if servovalve == ServovalveModel::TwoStage
+        && matches!(e, Effect::FlowForce | Effect::SpoolFlowForce)
+    {
+        return false;
+    }
+    if matches!(
+        run.test,
+        TestKind::StepResponse | TestKind::FrequencyResponse
+    ) {
+        return dynamic_effect_acts(e, servovalve, run.test);
+    }
+    if e.domain() == ehva_sim::Domain::Servo {
+        return false;
+    }
+    if e == Effect::SensorLag && run.test != TestKind::LiftTrace && run.t_s().is_none() {
+        return false;
+    }
+    true
 }
 
 /// The table effect `e` belongs to, for messages about an effect that does not apply to a
-/// dataset (for the effects of MODEL.md 4 on the other kind of device, its other table).
+/// dataset: a device's own table ([`Device::own_table`]), else its MODEL.md 4 table (for the
+/// effects of one kind of device, the other's).
 pub fn foreign_domain(e: Effect) -> &'static str {
     use ehva_sim::Domain;
-    if er::effect_applies(e) {
-        return "ER-valve (MODEL.md 6)";
+    if let Some(table) = devices().find_map(|d| d.own_table(e)) {
+        return table;
     }
     match e.domain() {
         Domain::Dynamic => "dynamic",
         Domain::Static => "static",
         Domain::Servo => "servovalve-dynamics (MODEL.md 1.4.2)",
         Domain::Both => "valve-drive and servovalve",
-    }
-}
-
-fn valve_kind(kind: DeviceKind) -> Option<ValveKind> {
-    match kind {
-        DeviceKind::ServovalveThreeWay => Some(ValveKind::ThreeWay),
-        DeviceKind::ServovalveFourWay => Some(ValveKind::FourWay),
-        DeviceKind::ValveDrive | DeviceKind::ValveDriveDouble | DeviceKind::ServovalveEr => None,
     }
 }
 
@@ -297,7 +347,8 @@ pub fn predict(
 }
 
 /// [`predict`] with the initial chamber pressure of a lift trace given (`None`: from the
-/// run, [`initial_chamber_pressure`]); a fit may estimate it per run.
+/// run, [`initial_chamber_pressure`]); a fit may estimate it per run. The run's device
+/// ([`device`]) checks and simulates it.
 pub fn predict_from(
     model: &Model,
     p: &Params,
@@ -305,105 +356,19 @@ pub fn predict_from(
     run: &Run,
     pa0_pa: Option<f64>,
 ) -> Result<Prediction, ModelError> {
-    let bad = |message: String| ModelError::Run {
-        run: run.id.clone(),
-        message,
-    };
-    let sim_err = |source: SimError| ModelError::Sim {
-        run: run.id.clone(),
-        source,
-    };
-    // What the run must carry is decided in one place (conditions.rs), also used by
-    // `validate`, `fit` and `diagnose` before they start.
-    check_run(kind, run)?;
-    match (kind, run.test) {
-        (DeviceKind::ValveDriveDouble, _) => return double::predict(model, p, run, pa0_pa),
-        (DeviceKind::ServovalveEr, _) => return er::predict(model, p, run),
-        (_, TestKind::StepResponse | TestKind::FrequencyResponse) => {
-            return dynamic::predict(model, p, kind, run)
-        }
-        // MODEL.md 1.4: the flapper-nozzle valve's static stands at its rest state
-        _ if model.servovalve == ServovalveModel::FlapperNozzle
-            && run.test != TestKind::LiftTrace =>
-        {
-            return dynamic::predict(model, p, kind, run)
-        }
-        _ => {}
+    let d = device(kind);
+    // What the run must carry is decided in one place (the device's `check_run`), also used
+    // by `validate`, `fit` and `diagnose` before they start.
+    d.check_run(run)?;
+    d.predict(model, p, run, pa0_pa)
+}
+
+/// A driving column (or a fixed input) as the simulator's input.
+pub(crate) fn as_input(kind: InputKind, values: &[f64]) -> Input<'_> {
+    match kind {
+        InputKind::Voltage => Input::Voltage(values),
+        InputKind::Current => Input::Current(values),
     }
-    // DATA.md requires the supply for every test but pressure_flow; there the physics still
-    // needs it (the absolute pressure level of leaking edges), so it is required here too.
-    let supply = run
-        .supply_pressure_pa()
-        .ok_or_else(|| bad("the model needs `supply_pressure_Pa` for this run".into()))?;
-    let tank = run.tank_pressure_pa().unwrap_or(0.0);
-    if run.test == TestKind::LiftTrace {
-        let li = LiftInputs::new(run, supply, tank)?;
-        // MODEL.md 3.2 initial state: p_A from the run's samples at rest where it has them.
-        let pa0 = pa0_pa
-            .or_else(|| initial_chamber_pressure(run).map(|(v, _)| v))
-            .unwrap_or(0.0);
-        let out = ehva_sim::drive::simulate_lift(p, model.effects, &li.run(pa0), &li.opts(model))
-            .map_err(sim_err)?;
-        return Ok(Prediction::Lift(out));
-    }
-    let valve =
-        valve_kind(kind).ok_or_else(|| bad(format!("test `{}` needs a servovalve", run.test)))?;
-    let test = match run.test {
-        TestKind::NoLoadFlow => StaticTest::NoLoadFlow {
-            edge: match valve {
-                ValveKind::ThreeWay => Some(match run.edge {
-                    Some(ehva_data::Edge3::PA) => statics::Edge3::PA,
-                    Some(ehva_data::Edge3::AT) => statics::Edge3::AT,
-                    None => return Err(bad("a 3-way no_load_flow run needs `edge`".into())),
-                }),
-                ValveKind::FourWay => None,
-            },
-        },
-        TestKind::BlockedLoadPressure => StaticTest::BlockedLoadPressure,
-        TestKind::InternalLeakage => StaticTest::InternalLeakage,
-        TestKind::PressureFlow => StaticTest::PressureFlow,
-        // dispatched above, or refused by the reader (`DeviceKind::supports`)
-        other => {
-            return Err(bad(format!(
-                "test `{other}` cannot be run on a {kind} (supported: {})",
-                kind.supported_tests()
-            )))
-        }
-    };
-    let fixed;
-    let input = if run.test == TestKind::PressureFlow {
-        let (ik, v) = run
-            .fixed_input()
-            .ok_or_else(|| bad("a pressure_flow run needs `input_A` or `input_V`".into()))?;
-        fixed = [v];
-        match ik {
-            InputKind::Voltage => Input::Voltage(&fixed),
-            InputKind::Current => Input::Current(&fixed),
-        }
-    } else {
-        let (ik, u) = run
-            .input()
-            .ok_or_else(|| bad("no input column (`u_V` or `i_A`)".into()))?;
-        match ik {
-            InputKind::Voltage => Input::Voltage(u),
-            InputKind::Current => Input::Current(u),
-        }
-    };
-    let sr = StaticRun {
-        valve,
-        test,
-        supply_pressure_pa: supply,
-        tank_pressure_pa: tank,
-        input,
-        dp_pa: run.table.get("dp_Pa"),
-        t_s: run.t_s(),
-    };
-    // the servovalve-dynamics effects (MODEL.md 1.4.2) are at their nulls on a static stand
-    let mut effects = model.effects;
-    effects.remove(Effect::SpoolFriction);
-    effects.remove(Effect::FlapperNullBias);
-    let out = statics::simulate_static(p, model.servovalve, effects, &sr).map_err(sim_err)?;
-    Ok(Prediction::Static(out))
 }
 
 /// The columns and conditions that drive a lift trace (MODEL.md 3), shared by the single- and
@@ -419,7 +384,20 @@ pub(crate) struct LiftInputs<'a> {
 }
 
 impl<'a> LiftInputs<'a> {
-    pub fn new(run: &'a Run, supply_pa: f64, tank_pa: f64) -> Result<Self, ModelError> {
+    /// The inputs of a lift trace run of a `kind` drive (any other test is refused); the
+    /// supply pressure is required, the tank's defaults to 0.
+    pub fn of_run(kind: DeviceKind, run: &'a Run) -> Result<Self, ModelError> {
+        if run.test != TestKind::LiftTrace {
+            return Err(device::unsupported(kind, run));
+        }
+        let supply = run.supply_pressure_pa().ok_or_else(|| ModelError::Run {
+            run: run.id.clone(),
+            message: "the model needs `supply_pressure_Pa` for this run".into(),
+        })?;
+        Self::new(run, supply, run.tank_pressure_pa().unwrap_or(0.0))
+    }
+
+    fn new(run: &'a Run, supply_pa: f64, tank_pa: f64) -> Result<Self, ModelError> {
         let bad = |message: String| ModelError::Run {
             run: run.id.clone(),
             message,
@@ -430,10 +408,7 @@ impl<'a> LiftInputs<'a> {
         let (ik, u) = run
             .input()
             .ok_or_else(|| bad("no input column (`u_V` or `i_A`)".into()))?;
-        let input = match ik {
-            InputKind::Voltage => Input::Voltage(u),
-            InputKind::Current => Input::Current(u),
-        };
+        let input = as_input(ik, u);
         let pcyl: Option<Vec<f64>> = run.table.get("pcyl_Pa").map(|v| {
             v.iter()
                 .map(|x| if x.is_finite() { *x } else { 0.0 })
@@ -515,6 +490,126 @@ mod tests {
                 .with("u_V", u)
                 .with("pA_Pa", pa),
         }
+    }
+
+    #[test]
+    fn model_channels_are_the_union_over_the_devices_in_each_device_s_order() {
+        // the table this union replaced (one list per test, kept by hand)
+        let table = |test: TestKind| -> &'static [&'static str] {
+            match test {
+                TestKind::LiftTrace => &["y_m", "pA_Pa", "pB_Pa", "x_m", "i_A"],
+                TestKind::BlockedLoadPressure => &["pl_Pa"],
+                TestKind::StepResponse => &["q_m3s", "x_m", "pd_Pa", "p1L_Pa", "p1D_Pa"],
+                TestKind::FrequencyResponse => &["amplitude_dB", "phase_deg"],
+                TestKind::NoLoadFlow | TestKind::InternalLeakage | TestKind::PressureFlow => {
+                    &["q_m3s"]
+                }
+                TestKind::ErPressureDrop => &["dp_Pa"],
+                TestKind::FlowVsControlPressure | TestKind::FlowVsField => &["q_m3s"],
+            }
+        };
+        for test in TestKind::ALL {
+            assert_eq!(model_channels(test), table(test), "{test}");
+        }
+        let lists: [&[&str]; 3] = [&["a", "c"], &["b", "c", "d"], &["a", "e", "c"]];
+        assert_eq!(channel_union(lists.into_iter()), ["b", "a", "e", "c", "d"]);
+    }
+
+    #[test]
+    fn effect_rules_per_device() {
+        use ehva_sim::Domain;
+        // the rule per kind as it stood before the seam
+        let rule = |e: Effect, kind: DeviceKind| match kind {
+            DeviceKind::ValveDrive => e.domain().dynamic(),
+            DeviceKind::ValveDriveDouble => e.domain().dynamic() && e != Effect::SeatCompliance,
+            DeviceKind::ServovalveThreeWay => e.domain().static_() && e != Effect::ErYieldStress,
+            DeviceKind::ServovalveFourWay => {
+                (e.domain().static_() && e != Effect::ErYieldStress) || e.domain() == Domain::Servo
+            }
+            DeviceKind::ServovalveEr => e == Effect::ErYieldStress,
+        };
+        for kind in DeviceKind::ALL {
+            for e in Effect::ALL {
+                assert_eq!(effect_applies(e, kind), rule(e, kind), "{e} {kind}");
+            }
+        }
+        assert_eq!(
+            foreign_domain(Effect::ErYieldStress),
+            "ER-valve (MODEL.md 6)"
+        );
+        assert_eq!(
+            foreign_domain(Effect::SpoolFriction),
+            "servovalve-dynamics (MODEL.md 1.4.2)"
+        );
+        assert_eq!(foreign_domain(Effect::FlowForce), "static");
+    }
+
+    #[test]
+    fn effects_that_act_on_a_run() {
+        let lift_run = lift(vec![0.0; 3], vec![1e5; 3]);
+        let (drive, four) = (DeviceKind::ValveDrive, DeviceKind::ServovalveFourWay);
+        let reduced = ServovalveModel::Reduced;
+        assert!(effect_applies_to_run(
+            Effect::SensorLag,
+            &lift_run,
+            drive,
+            reduced
+        ));
+        assert!(!effect_applies_to_run(
+            Effect::FlowForce,
+            &lift_run,
+            drive,
+            reduced
+        ));
+        let mut flow = Run::new(
+            "nlf",
+            TestKind::NoLoadFlow,
+            Table::new()
+                .with("i_A", vec![0.0, 0.01])
+                .with("q_m3s", vec![0.0; 2]),
+        );
+        assert!(effect_applies_to_run(
+            Effect::FlowForce,
+            &flow,
+            four,
+            reduced
+        ));
+        // the two-stage model has no flow-force terms
+        let two = ServovalveModel::TwoStage;
+        assert!(!effect_applies_to_run(Effect::FlowForce, &flow, four, two));
+        // sensor_lag off a lift trace needs times; servovalve dynamics act on dynamic tests only
+        assert!(!effect_applies_to_run(
+            Effect::SensorLag,
+            &flow,
+            four,
+            reduced
+        ));
+        assert!(!effect_applies_to_run(
+            Effect::SpoolFriction,
+            &flow,
+            four,
+            two
+        ));
+        flow.table = flow.table.with("t_s", vec![0.0, 1.0]);
+        assert!(effect_applies_to_run(
+            Effect::SensorLag,
+            &flow,
+            four,
+            reduced
+        ));
+        flow.test = TestKind::StepResponse;
+        assert!(effect_applies_to_run(
+            Effect::SpoolFriction,
+            &flow,
+            four,
+            two
+        ));
+        assert!(!effect_applies_to_run(
+            Effect::FlowForce,
+            &flow,
+            four,
+            reduced
+        ));
     }
 
     #[test]

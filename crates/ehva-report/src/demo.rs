@@ -66,10 +66,24 @@ fn flow_q(i_a: f64, p_pa: f64, lap_m: f64, k: f64) -> f64 {
     k * (x - lap_m).max(0.0) * p_pa.sqrt()
 }
 
-/// The sample report: every figure kind, tables, key values.
+/// The sample report: every figure kind, tables, key values. Sections in page order; the
+/// noise generator runs through them in that order.
 pub fn sample_report() -> Result<HtmlReport, ReportError> {
     let mut rng = Noise(20240601);
     let mut r = HtmlReport::new("ehva report gallery: synthetic study");
+    summary(&mut r);
+    flow_section(&mut r, &mut rng)?;
+    let residual_series = lift_section(&mut r, &mut rng)?;
+    residual_section(&mut r, &mut rng, residual_series)?;
+    let blocked = diagnosis_section(&mut r, &mut rng)?;
+    parameter_section(&mut r)?;
+    four_way_section(&mut r, &mut rng, blocked)?;
+    r.section("Reproduce");
+    r.preformatted("cargo run -p ehva-report --example gallery -- reports/gallery");
+    Ok(r)
+}
+
+fn summary(r: &mut HtmlReport) {
     r.subtitle(
         "Every figure kind of ehva-report on synthetic data (closed-form stand-ins, no fit)",
     );
@@ -89,8 +103,10 @@ pub fn sample_report() -> Result<HtmlReport, ReportError> {
          lift, velocity and acceleration against time with simulation against experiment \
          (Fig. 7/8). All axes carry engineering units; legends name every line.",
     );
+}
 
-    // Fig. 6
+/// Seed 000 Fig. 6.
+fn flow_section(r: &mut HtmlReport, rng: &mut Noise) -> Result<(), ReportError> {
     r.section("Flow characteristics");
     let mut fc = FlowCharacteristics {
         title: "No-load flow characteristics, 3-way use".into(),
@@ -137,8 +153,11 @@ pub fn sample_report() -> Result<HtmlReport, ReportError> {
         "No-load flow characteristics of the servovalve: a) outflow A→T, b) inflow P→A; markers measured, lines model, one colour per supply pressure (seed 000 Fig. 6).",
         flow_characteristics(&fc)?,
     )?;
+    Ok(())
+}
 
-    // Fig. 7/8
+/// Seed 000 Fig. 7/8; returns the residuals of its cases for the residual section.
+fn lift_section(r: &mut HtmlReport, rng: &mut Noise) -> Result<Vec<ResidualSeries>, ReportError> {
     r.section("Lift traces");
     let fs = 50e3;
     let t = lin(0.0, 0.06, (0.06 * fs) as usize + 1);
@@ -195,8 +214,15 @@ pub fn sample_report() -> Result<HtmlReport, ReportError> {
         "Valve displacement, velocity and acceleration: a) return opening equal to the spool overlap, b) full opening of the return edge (seed 000 Fig. 7/8). Measured velocity and acceleration from the measured lift by the smoothing differentiator.",
         lift_kinematics(&lk)?,
     )?;
+    Ok(residual_series)
+}
 
-    // Residuals, one long record as real data have (50k samples).
+/// The lift residuals plus one long record as real data have (50k samples).
+fn residual_section(
+    r: &mut HtmlReport,
+    rng: &mut Noise,
+    mut residual_series: Vec<ResidualSeries>,
+) -> Result<(), ReportError> {
     r.section("Residuals");
     let n_long = 50_000;
     let mut e = 0.0;
@@ -223,8 +249,27 @@ pub fn sample_report() -> Result<HtmlReport, ReportError> {
         "Residuals against time and their autocorrelation; the band is ±1.96/√n, where white residuals stay 95 % of the time.",
         residuals(&rp)?,
     )?;
+    Ok(())
+}
 
-    // Diagnosis
+/// The blocked-load curves the diagnosis section shows and the 4-way section reuses.
+struct BlockedLoad {
+    /// Current, A.
+    i: Vec<f64>,
+    /// Measured load pressure, Pa.
+    measured: Vec<f64>,
+    /// Extended model, Pa.
+    extended: Vec<f64>,
+}
+
+/// The baseline with ideal positive-lap edges: a pressure jump at null, Pa.
+fn ideal_lap_pressure(i: &[f64]) -> Vec<f64> {
+    i.iter()
+        .map(|&i| 1.0e7 * (i / 1e-5).clamp(-1.0, 1.0))
+        .collect()
+}
+
+fn diagnosis_section(r: &mut HtmlReport, rng: &mut Noise) -> Result<BlockedLoad, ReportError> {
     r.section("Diagnosis");
     let cr = CandidateRanking {
         title: "Candidate effects ranked by ΔAIC against the baseline".into(),
@@ -261,10 +306,6 @@ pub fn sample_report() -> Result<HtmlReport, ReportError> {
         .iter()
         .map(|&i| pl_model(i, 0.0012) + 4e4 * rng.normal())
         .collect();
-    let baseline: Vec<f64> = i
-        .iter()
-        .map(|&i| 1.0e7 * (i / 1e-5).clamp(-1.0, 1.0))
-        .collect();
     let extended: Vec<f64> = i.iter().map(|&i| pl_model(i, 0.0011)).collect();
     let mc = ModelComparison {
         title: "Blocked-load pressure: baseline against the extended model".into(),
@@ -272,7 +313,7 @@ pub fn sample_report() -> Result<HtmlReport, ReportError> {
         y: Axis::new("load pressure p_L", Unit::bar()),
         x_values: i.clone(),
         measured: measured.clone(),
-        baseline,
+        baseline: ideal_lap_pressure(&i),
         extended: extended.clone(),
         baseline_label: "baseline".into(),
         extended_label: "+ clearance_leakage".into(),
@@ -283,58 +324,44 @@ pub fn sample_report() -> Result<HtmlReport, ReportError> {
         "The baseline with ideal positive-lap edges jumps at null; with clearance leakage the pressure gain is finite, as measured.",
         baseline_vs_extended(&mc)?,
     )?;
+    Ok(BlockedLoad {
+        i,
+        measured,
+        extended,
+    })
+}
 
-    // Parameters
+/// A parameter row without flags.
+fn param(
+    symbol: &str,
+    value: f64,
+    unit: &str,
+    stderr: Option<f64>,
+    ci95: (f64, f64),
+) -> ParameterRow {
+    ParameterRow {
+        symbol: symbol.into(),
+        value,
+        unit: unit.into(),
+        stderr,
+        ci95: Some(ci95),
+        flags: vec![],
+    }
+}
+
+/// The parameter table, the correlation matrix and the profile likelihoods.
+fn parameter_section(r: &mut HtmlReport) -> Result<(), ReportError> {
     r.section("Parameters");
+    let flow_unit = "m^2/(s Pa^0.5)";
+    let mut kappa = param("kappa", 0.0, "1/Pa", None, (0.0, 3.1e-9));
+    kappa.flags.push("at_bound".into());
     let rows = vec![
-        ParameterRow {
-            symbol: "K_QS".into(),
-            value: 6.02e-4,
-            unit: "m^2/(s Pa^0.5)".into(),
-            stderr: Some(4.1e-6),
-            ci95: Some((5.94e-4, 6.10e-4)),
-            flags: vec![],
-        },
-        ParameterRow {
-            symbol: "K_QT".into(),
-            value: 6.31e-4,
-            unit: "m^2/(s Pa^0.5)".into(),
-            stderr: Some(5.0e-6),
-            ci95: Some((6.21e-4, 6.41e-4)),
-            flags: vec![],
-        },
-        ParameterRow {
-            symbol: "x0S".into(),
-            value: 1.18e-5,
-            unit: "m".into(),
-            stderr: Some(3.0e-7),
-            ci95: Some((1.12e-5, 1.24e-5)),
-            flags: vec![],
-        },
-        ParameterRow {
-            symbol: "x0T".into(),
-            value: 9.1e-6,
-            unit: "m".into(),
-            stderr: Some(3.3e-7),
-            ci95: Some((8.45e-6, 9.75e-6)),
-            flags: vec![],
-        },
-        ParameterRow {
-            symbol: "c_r".into(),
-            value: 2.9e-6,
-            unit: "m".into(),
-            stderr: Some(2.0e-7),
-            ci95: Some((2.5e-6, 3.3e-6)),
-            flags: vec![],
-        },
-        ParameterRow {
-            symbol: "kappa".into(),
-            value: 0.0,
-            unit: "1/Pa".into(),
-            stderr: None,
-            ci95: Some((0.0, 3.1e-9)),
-            flags: vec!["at_bound".into()],
-        },
+        param("K_QS", 6.02e-4, flow_unit, Some(4.1e-6), (5.94e-4, 6.10e-4)),
+        param("K_QT", 6.31e-4, flow_unit, Some(5.0e-6), (6.21e-4, 6.41e-4)),
+        param("x0S", 1.18e-5, "m", Some(3.0e-7), (1.12e-5, 1.24e-5)),
+        param("x0T", 9.1e-6, "m", Some(3.3e-7), (8.45e-6, 9.75e-6)),
+        param("c_r", 2.9e-6, "m", Some(2.0e-7), (2.5e-6, 3.3e-6)),
+        kappa,
     ];
     r.parameter_table(&rows);
     let names: Vec<String> = rows.iter().map(|r| r.symbol.clone()).collect();
@@ -356,31 +383,13 @@ pub fn sample_report() -> Result<HtmlReport, ReportError> {
         "Correlation of the estimates (from the Gauss-Newton covariance); each flow coefficient is strongly tied to its lap.",
         correlation_matrix(&cm)?,
     )?;
-    let prof = |sym: &str, unit: Unit, est: f64, se: f64, skew: f64, open_right: bool| {
-        let v = lin(est - 4.0 * se, est + 4.0 * se, 41);
-        let cost: Vec<f64> = v
-            .iter()
-            .map(|&x| {
-                let z = (x - est) / se;
-                let z = if open_right && z > 0.0 { z * 0.15 } else { z };
-                0.5 * z * z * (1.0 + skew * z) + 920.0
-            })
-            .collect();
-        Profile {
-            symbol: sym.into(),
-            unit,
-            values: v,
-            cost,
-            estimate: Some(est),
-        }
-    };
     let pp = ProfilePlot {
         title: "Profile likelihoods".into(),
         profiles: vec![
-            prof("K_QS", Unit::si("m²/(s√Pa)"), 6.02e-4, 4.1e-6, 0.05, false),
-            prof("x0S", Unit::um(), 1.18e-5, 3.0e-7, -0.08, false),
-            prof("c_r", Unit::um(), 2.9e-6, 2.0e-7, 0.1, false),
-            prof("kappa", Unit::si("1/Pa"), 1.0e-9, 1.0e-9, 0.0, true),
+            profile("K_QS", Unit::si("m²/(s√Pa)"), 6.02e-4, 4.1e-6, 0.05, false),
+            profile("x0S", Unit::um(), 1.18e-5, 3.0e-7, -0.08, false),
+            profile("c_r", Unit::um(), 2.9e-6, 2.0e-7, 0.1, false),
+            profile("kappa", Unit::si("1/Pa"), 1.0e-9, 1.0e-9, 0.0, true),
         ],
         threshold: 1.92,
         cost_label: "Δ cost = ½ Δχ²".into(),
@@ -390,19 +399,44 @@ pub fn sample_report() -> Result<HtmlReport, ReportError> {
         "Profile likelihoods: each parameter fixed on a grid, the others refitted; the 95 % interval is where the cost rises by less than 1.92 (χ²₁/2). An open end means the data do not bound that side.",
         profile_likelihood(&pp)?,
     )?;
+    Ok(())
+}
 
-    // 4-way
+/// A skewed parabola of a profile around `est`, flat on the right when `open_right`.
+fn profile(sym: &str, unit: Unit, est: f64, se: f64, skew: f64, open_right: bool) -> Profile {
+    let v = lin(est - 4.0 * se, est + 4.0 * se, 41);
+    let cost: Vec<f64> = v
+        .iter()
+        .map(|&x| {
+            let z = (x - est) / se;
+            let z = if open_right && z > 0.0 { z * 0.15 } else { z };
+            0.5 * z * z * (1.0 + skew * z) + 920.0
+        })
+        .collect();
+    Profile {
+        symbol: sym.into(),
+        unit,
+        values: v,
+        cost,
+        estimate: Some(est),
+    }
+}
+
+/// Pressure gain, internal leakage and the residual summary table.
+fn four_way_section(
+    r: &mut HtmlReport,
+    rng: &mut Noise,
+    blocked: BlockedLoad,
+) -> Result<(), ReportError> {
     r.section("Four-way static curves");
+    let BlockedLoad {
+        i,
+        measured,
+        extended,
+    } = blocked;
     let pg = vec![
         Series::points("measured", i.clone(), measured).with_color(Color::MEASURED),
-        Series::dashed(
-            "baseline",
-            i.clone(),
-            i.iter()
-                .map(|&i| 1.0e7 * (i / 1e-5).clamp(-1.0, 1.0))
-                .collect(),
-        )
-        .with_color(Color::Palette(1)),
+        Series::dashed("baseline", i.clone(), ideal_lap_pressure(&i)).with_color(Color::Palette(1)),
         Series::line("+ clearance_leakage", i.clone(), extended).with_color(Color::Palette(0)),
     ];
     r.figure(
@@ -460,7 +494,5 @@ pub fn sample_report() -> Result<HtmlReport, ReportError> {
                 Cell::text("µm"),
             ]),
     );
-    r.section("Reproduce");
-    r.preformatted("cargo run -p ehva-report --example gallery -- reports/gallery");
-    Ok(r)
+    Ok(())
 }

@@ -5,7 +5,7 @@
 //! the static sweep is added as a further section below (see `main`).
 
 use ehva_sim::drive::{simulate_lift, LiftRun, SimOptions};
-use ehva_sim::{Effect, EffectSet, Input, Params, ServovalveModel};
+use ehva_sim::{Effect, EffectSet, Input, Params, ServovalveModel, Target};
 use std::hint::black_box;
 use std::time::Instant;
 
@@ -129,7 +129,7 @@ fn lift_section() {
     );
     let mut all = EffectSet::NONE;
     let mut p_all = p.clone();
-    for e in Effect::ALL.into_iter().filter(|e| e.domain().dynamic()) {
+    for e in Effect::ALL.into_iter().filter(|e| e.acts_on(Target::Drive)) {
         let q = p.clone().with(effect_params(e)).unwrap();
         p_all = p_all.with(effect_params(e)).unwrap();
         all.insert(e);
@@ -200,7 +200,7 @@ fn statics_section() {
     ];
     let all: EffectSet = Effect::ALL
         .into_iter()
-        .filter(|e| e.domain().static_())
+        .filter(|e| e.acts_on(Target::StaticStand))
         .collect();
     println!("\n## Statics\n");
     println!("Command: `cargo bench -p ehva-sim`. One 801-point sweep, supply 6 MPa; effects at mid-range values.\n");

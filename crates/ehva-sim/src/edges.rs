@@ -31,6 +31,8 @@ pub struct EdgeLaw {
 const S_REF_M: f64 = 10.0e-6;
 
 impl EdgeLaw {
+    /// The law of `p` with the effects of `effects` that act on edges (`Target::Edges`); the
+    /// others do not change it.
     pub fn new(p: &Params, effects: EffectSet) -> Self {
         let p_c0 = if effects.has(Effect::LaminarTransition) {
             p.p_c0
@@ -168,6 +170,26 @@ mod tests {
         let e = EdgeLaw::new(&base(), all);
         for &(s, d) in &[(1e-4, 3e6), (-2e-5, 3e6), (3e-6, -1e5), (0.0, 0.0)] {
             assert_eq!(b.flow(6e-4, s, d, 0.0), e.flow(6e-4, s, d, 0.0));
+        }
+    }
+
+    #[test]
+    fn exactly_the_edge_effects_change_the_law() {
+        use crate::effects::Target;
+        // every edge effect off its null
+        let p = Params {
+            p_c0: 1e6,
+            c_r: 3e-6,
+            ..base()
+        };
+        let b = EdgeLaw::new(&p, EffectSet::NONE);
+        let points = [(1e-4, 3e6), (-2e-5, 3e6), (3e-6, -1e5), (2e-6, 1e5)];
+        for e in Effect::ALL {
+            let l = EdgeLaw::new(&p, EffectSet::NONE.with(e));
+            let same = points
+                .iter()
+                .all(|&(s, d)| b.flow(6e-4, s, d, 0.0) == l.flow(6e-4, s, d, 0.0));
+            assert_eq!(same, !e.acts_on(Target::Edges), "{e}");
         }
     }
 

@@ -4,7 +4,7 @@
 //! carries its parameters with the value at which it vanishes (its null) and a plausible range
 //! for a real bench, which estimation uses as bounds.
 
-use crate::SimError;
+use crate::{ServovalveModel, SimError};
 use std::fmt;
 
 /// Where an effect applies.
@@ -27,6 +27,28 @@ impl Domain {
     pub fn static_(self) -> bool {
         matches!(self, Domain::Static | Domain::Both)
     }
+}
+
+/// What a simulation of this crate runs: each has its own table of the effects that act on it
+/// ([`Effect::acts_on`]); the others are refused with `SimError::EffectNotApplicable`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Target {
+    /// The static stands of a spool servovalve, 3-way or 4-way (MODEL.md 2.1, table 4.2).
+    StaticStand,
+    /// Lift traces of the single-acting drive (MODEL.md 3, table 4.1).
+    Drive,
+    /// Lift traces of the double-acting drive (MODEL.md 3.4: table 4.1 without
+    /// `seat_compliance`).
+    DriveDouble,
+    /// The spool dynamics of a dynamic servovalve test with this servovalve model (MODEL.md
+    /// 1.2-1.4 with the effects of 1.4.2). Edges and flow meter are the caller's: they take the
+    /// effects of the static stand.
+    Spool(ServovalveModel),
+    /// The ER valve (MODEL.md 6.4).
+    ErValve,
+    /// The metering edge law (MODEL.md 2) wherever edges meter: the effects that act on every
+    /// edge of a device ([`crate::edges::EdgeLaw`]).
+    Edges,
 }
 
 /// How a parameter is best searched.
@@ -171,6 +193,27 @@ impl Effect {
             | Effect::ErYieldStress => Domain::Static,
             Effect::SpoolFriction | Effect::FlapperNullBias => Domain::Servo,
             _ => Domain::Dynamic,
+        }
+    }
+
+    /// Whether the effect acts on `target`: the one rule the simulations of this crate refuse
+    /// effects by.
+    pub fn acts_on(self, target: Target) -> bool {
+        match target {
+            // er_yield_stress is static but belongs to the ER valve (MODEL.md 6.4) alone
+            Target::StaticStand => self.domain().static_() && self != Effect::ErYieldStress,
+            Target::Drive => self.domain().dynamic(),
+            Target::DriveDouble => self.domain().dynamic() && self != Effect::SeatCompliance,
+            Target::Spool(ServovalveModel::Reduced) => self == Effect::Hysteresis,
+            Target::Spool(ServovalveModel::TwoStage) => {
+                matches!(self, Effect::Hysteresis | Effect::SpoolFriction)
+            }
+            Target::Spool(ServovalveModel::FlapperNozzle) => matches!(
+                self,
+                Effect::SpoolFriction | Effect::Hysteresis | Effect::FlapperNullBias
+            ),
+            Target::ErValve => self == Effect::ErYieldStress,
+            Target::Edges => matches!(self, Effect::LaminarTransition | Effect::ClearanceLeakage),
         }
     }
 
@@ -376,6 +419,43 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn every_effect_acts_on_a_target_and_the_tables_nest() {
+        use ServovalveModel::*;
+        let targets = [
+            Target::StaticStand,
+            Target::Drive,
+            Target::DriveDouble,
+            Target::Spool(Reduced),
+            Target::Spool(TwoStage),
+            Target::Spool(FlapperNozzle),
+            Target::ErValve,
+            Target::Edges,
+        ];
+        for e in Effect::ALL {
+            assert!(targets.iter().any(|&t| e.acts_on(t)), "{e} acts nowhere");
+            // 3.4 leaves effects out of 4.1, adds none
+            assert!(
+                !e.acts_on(Target::DriveDouble) || e.acts_on(Target::Drive),
+                "{e}"
+            );
+            // the reduced spool's effects are the two-stage spool's, which the flapper's are
+            assert!(!e.acts_on(Target::Spool(Reduced)) || e.acts_on(Target::Spool(TwoStage)));
+            assert!(!e.acts_on(Target::Spool(TwoStage)) || e.acts_on(Target::Spool(FlapperNozzle)));
+            // the edges of the stands and of the drive take the same edge effects
+            if e.acts_on(Target::Edges) {
+                assert!(
+                    e.acts_on(Target::StaticStand) && e.acts_on(Target::Drive),
+                    "{e}"
+                );
+            }
+        }
+        assert!(!Effect::SeatCompliance.acts_on(Target::DriveDouble));
+        assert!(!Effect::ErYieldStress.acts_on(Target::StaticStand));
+        assert!(Effect::ErYieldStress.acts_on(Target::ErValve));
+        assert!(!Effect::SpoolFriction.acts_on(Target::Spool(Reduced)));
     }
 
     #[test]

@@ -301,6 +301,8 @@ impl Rodas4 {
         }
     }
 
+    /// One attempt of a step of size `h` from `(t, y)` to `t1`: the iteration matrix, the six
+    /// stages, the error estimate, and for an accepted step its dense output.
     #[allow(clippy::too_many_arguments)]
     fn attempt<S: System>(
         &mut self,
@@ -316,124 +318,181 @@ impl Rodas4 {
         tol: &Tolerance,
     ) -> Attempt {
         let n = sys.dim();
-        // E = I/(h gamma) - J
-        let mut lu: Matrix = [[0.0; NMAX]; NMAX];
-        let fac = 1.0 / (h * GAMMA);
-        for i in 0..n {
-            for j in 0..n {
-                lu[i][j] = -jac[i][j];
-            }
-            lu[i][i] += fac;
-        }
-        let mut piv = [0usize; NMAX];
-        if !lu_factor(&mut lu, &mut piv, n) {
+        let Some((lu, piv)) = iteration_matrix(jac, h, n) else {
             return Attempt::Failed;
-        }
-
-        let inv_h = 1.0 / h;
-        let mut k1 = [0.0; NMAX];
-        let mut k2 = [0.0; NMAX];
-        let mut k3 = [0.0; NMAX];
-        let mut k4 = [0.0; NMAX];
-        let mut k5 = [0.0; NMAX];
-        let mut k6 = [0.0; NMAX];
-        let mut ys = [0.0; NMAX];
-        let mut fs = [0.0; NMAX];
-
-        // Stage 1
-        for i in 0..n {
-            k1[i] = f0[i] + if has_t { h * D1 * ft[i] } else { 0.0 };
-        }
-        lu_solve(&lu, &piv, &mut k1, n);
-        // Stage 2
-        for i in 0..n {
-            ys[i] = y[i] + A21 * k1[i];
-        }
-        sys.rhs(t + C2 * h, &ys, &mut fs);
-        for i in 0..n {
-            k2[i] = fs[i] + inv_h * CC21 * k1[i] + if has_t { h * D2 * ft[i] } else { 0.0 };
-        }
-        lu_solve(&lu, &piv, &mut k2, n);
-        // Stage 3
-        for i in 0..n {
-            ys[i] = y[i] + A31 * k1[i] + A32 * k2[i];
-        }
-        sys.rhs(t + C3 * h, &ys, &mut fs);
-        for i in 0..n {
-            k3[i] = fs[i]
-                + inv_h * (CC31 * k1[i] + CC32 * k2[i])
-                + if has_t { h * D3 * ft[i] } else { 0.0 };
-        }
-        lu_solve(&lu, &piv, &mut k3, n);
-        // Stage 4
-        for i in 0..n {
-            ys[i] = y[i] + A41 * k1[i] + A42 * k2[i] + A43 * k3[i];
-        }
-        sys.rhs(t + C4 * h, &ys, &mut fs);
-        for i in 0..n {
-            k4[i] = fs[i]
-                + inv_h * (CC41 * k1[i] + CC42 * k2[i] + CC43 * k3[i])
-                + if has_t { h * D4 * ft[i] } else { 0.0 };
-        }
-        lu_solve(&lu, &piv, &mut k4, n);
-        // Stage 5 (at t + h; d5 = 0)
-        for i in 0..n {
-            ys[i] = y[i] + A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i];
-        }
-        sys.rhs(t1, &ys, &mut fs);
-        for i in 0..n {
-            k5[i] = fs[i] + inv_h * (CC51 * k1[i] + CC52 * k2[i] + CC53 * k3[i] + CC54 * k4[i]);
-        }
-        lu_solve(&lu, &piv, &mut k5, n);
-        // Embedded (order 3) solution, then stage 6: its correction is the error estimate.
-        let mut y1 = [0.0; NMAX];
-        for i in 0..n {
-            y1[i] = ys[i] + k5[i];
-        }
-        sys.rhs(t1, &y1, &mut fs);
-        for i in 0..n {
-            k6[i] = fs[i]
-                + inv_h
-                    * (CC61 * k1[i] + CC62 * k2[i] + CC63 * k3[i] + CC64 * k4[i] + CC65 * k5[i]);
-        }
-        lu_solve(&lu, &piv, &mut k6, n);
+        };
+        let st = stages(sys, &lu, &piv, t, t1, h, y, f0, has_t, ft);
         self.stats.rhs_evals += 5;
-        for i in 0..n {
-            y1[i] += k6[i];
-        }
-
-        let mut sum = 0.0;
-        for i in 0..n {
-            let sk = tol.atol[i] + tol.rtol * y[i].abs().max(y1[i].abs());
-            let e = k6[i] / sk;
-            sum += e * e;
-        }
-        let err = (sum / n as f64).sqrt();
+        let err = error_norm(tol, y, &st.y1, &st.k6, n);
         if !err.is_finite() {
             return Attempt::Failed;
         }
         if err > 1.0 {
             return Attempt::Rejected { err };
         }
-        let mut d2 = [0.0; NMAX];
-        let mut d3 = [0.0; NMAX];
-        for i in 0..n {
-            d2[i] = H21 * k1[i] + H22 * k2[i] + H23 * k3[i] + H24 * k4[i] + H25 * k5[i];
-            d3[i] = H31 * k1[i] + H32 * k2[i] + H33 * k3[i] + H34 * k4[i] + H35 * k5[i];
-        }
+        let (d2, d3) = st.dense(n);
         Attempt::Accepted {
             step: Step {
                 t0: t,
                 t1,
                 n,
                 y0: *y,
-                y1,
+                y1: st.y1,
                 d2,
                 d3,
             },
             err,
         }
     }
+}
+
+/// `E = I/(h gamma) - J`, LU-factored with its pivots; `None` when it is singular.
+fn iteration_matrix(jac: &Matrix, h: f64, n: usize) -> Option<(Matrix, [usize; NMAX])> {
+    let mut lu: Matrix = [[0.0; NMAX]; NMAX];
+    let fac = 1.0 / (h * GAMMA);
+    for i in 0..n {
+        for j in 0..n {
+            lu[i][j] = -jac[i][j];
+        }
+        lu[i][i] += fac;
+    }
+    let mut piv = [0usize; NMAX];
+    lu_factor(&mut lu, &mut piv, n).then_some((lu, piv))
+}
+
+/// The stage increments of one attempt and the solution at its end.
+struct Stages {
+    k1: Vector,
+    k2: Vector,
+    k3: Vector,
+    k4: Vector,
+    k5: Vector,
+    /// The correction of the embedded solution: the error estimate.
+    k6: Vector,
+    y1: Vector,
+}
+
+impl Stages {
+    /// Dense-output coefficients of an accepted step.
+    fn dense(&self, n: usize) -> (Vector, Vector) {
+        let Stages {
+            k1, k2, k3, k4, k5, ..
+        } = self;
+        let mut d2 = [0.0; NMAX];
+        let mut d3 = [0.0; NMAX];
+        for i in 0..n {
+            d2[i] = H21 * k1[i] + H22 * k2[i] + H23 * k3[i] + H24 * k4[i] + H25 * k5[i];
+            d3[i] = H31 * k1[i] + H32 * k2[i] + H33 * k3[i] + H34 * k4[i] + H35 * k5[i];
+        }
+        (d2, d3)
+    }
+}
+
+/// The six RODAS4 stages from `(t, y)` with the factored iteration matrix (5 evaluations of
+/// the right-hand side).
+#[allow(clippy::too_many_arguments)]
+fn stages<S: System>(
+    sys: &S,
+    lu: &Matrix,
+    piv: &[usize; NMAX],
+    t: f64,
+    t1: f64,
+    h: f64,
+    y: &Vector,
+    f0: &Vector,
+    has_t: bool,
+    ft: &Vector,
+) -> Stages {
+    let n = sys.dim();
+    let inv_h = 1.0 / h;
+    let mut k1 = [0.0; NMAX];
+    let mut k2 = [0.0; NMAX];
+    let mut k3 = [0.0; NMAX];
+    let mut k4 = [0.0; NMAX];
+    let mut k5 = [0.0; NMAX];
+    let mut k6 = [0.0; NMAX];
+    let mut ys = [0.0; NMAX];
+    let mut fs = [0.0; NMAX];
+
+    // Stage 1
+    for i in 0..n {
+        k1[i] = f0[i] + if has_t { h * D1 * ft[i] } else { 0.0 };
+    }
+    lu_solve(lu, piv, &mut k1, n);
+    // Stage 2
+    for i in 0..n {
+        ys[i] = y[i] + A21 * k1[i];
+    }
+    sys.rhs(t + C2 * h, &ys, &mut fs);
+    for i in 0..n {
+        k2[i] = fs[i] + inv_h * CC21 * k1[i] + if has_t { h * D2 * ft[i] } else { 0.0 };
+    }
+    lu_solve(lu, piv, &mut k2, n);
+    // Stage 3
+    for i in 0..n {
+        ys[i] = y[i] + A31 * k1[i] + A32 * k2[i];
+    }
+    sys.rhs(t + C3 * h, &ys, &mut fs);
+    for i in 0..n {
+        k3[i] = fs[i]
+            + inv_h * (CC31 * k1[i] + CC32 * k2[i])
+            + if has_t { h * D3 * ft[i] } else { 0.0 };
+    }
+    lu_solve(lu, piv, &mut k3, n);
+    // Stage 4
+    for i in 0..n {
+        ys[i] = y[i] + A41 * k1[i] + A42 * k2[i] + A43 * k3[i];
+    }
+    sys.rhs(t + C4 * h, &ys, &mut fs);
+    for i in 0..n {
+        k4[i] = fs[i]
+            + inv_h * (CC41 * k1[i] + CC42 * k2[i] + CC43 * k3[i])
+            + if has_t { h * D4 * ft[i] } else { 0.0 };
+    }
+    lu_solve(lu, piv, &mut k4, n);
+    // Stage 5 (at t + h; d5 = 0)
+    for i in 0..n {
+        ys[i] = y[i] + A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i];
+    }
+    sys.rhs(t1, &ys, &mut fs);
+    for i in 0..n {
+        k5[i] = fs[i] + inv_h * (CC51 * k1[i] + CC52 * k2[i] + CC53 * k3[i] + CC54 * k4[i]);
+    }
+    lu_solve(lu, piv, &mut k5, n);
+    // Embedded (order 3) solution, then stage 6: its correction is the error estimate.
+    let mut y1 = [0.0; NMAX];
+    for i in 0..n {
+        y1[i] = ys[i] + k5[i];
+    }
+    sys.rhs(t1, &y1, &mut fs);
+    for i in 0..n {
+        k6[i] = fs[i]
+            + inv_h * (CC61 * k1[i] + CC62 * k2[i] + CC63 * k3[i] + CC64 * k4[i] + CC65 * k5[i]);
+    }
+    lu_solve(lu, piv, &mut k6, n);
+    for i in 0..n {
+        y1[i] += k6[i];
+    }
+    Stages {
+        k1,
+        k2,
+        k3,
+        k4,
+        k5,
+        k6,
+        y1,
+    }
+}
+
+/// RMS of the error estimate `k6` scaled by `atol + rtol max(|y|, |y1|)`.
+fn error_norm(tol: &Tolerance, y: &Vector, y1: &Vector, k6: &Vector, n: usize) -> f64 {
+    let mut sum = 0.0;
+    for i in 0..n {
+        let sk = tol.atol[i] + tol.rtol * y[i].abs().max(y1[i].abs());
+        let e = k6[i] / sk;
+        sum += e * e;
+    }
+    (sum / n as f64).sqrt()
 }
 
 // A transient return value on the stack: boxing the step would allocate on every step.

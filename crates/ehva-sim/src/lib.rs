@@ -15,10 +15,11 @@ pub mod freqresp;
 pub mod integrate;
 pub mod metrics;
 pub mod params;
+pub mod roots;
 pub mod servovalve;
 pub mod statics;
 
-pub use effects::{Domain, Effect, EffectSet};
+pub use effects::{Domain, Effect, EffectSet, Target};
 pub use params::{ParamInfo, Params, SYMBOLS};
 
 /// Errors of the physics layer.

@@ -1,5 +1,7 @@
-//! Servovalve steady states (MODEL.md 1). The dynamic equations live with the drive
-//! (`drive` module); static stands and initial conditions use these.
+//! Servovalve steady states (MODEL.md 1): static stands and initial conditions use these.
+//! The dynamic equations of the same section: the drive's servovalve stage (1.1-1.3,
+//! `drive/servo.rs`), the spool-only dynamics of the dynamic servovalve tests (1.2-1.3,
+//! `flapper/spool.rs`) and the flapper-nozzle valve (1.4, `flapper`).
 //!
 //! Two-stage defaults (MODEL.md 1.3) from seed 003 Table 1: `J` = Jk, `c_phi` = bk,
 //! `k_s` = Kops, `l_s` = b, `d_d` = dm, `l_h` = r, `k_i`, `m_s` = mk, `c_s` = kvtr,

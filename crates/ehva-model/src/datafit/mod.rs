@@ -2,11 +2,13 @@
 //! its weights, default free sets and bounds, and the result with per-run, per-channel
 //! residuals.
 //!
-//! * **Residuals**: for every training run and every channel the model predicts and the run
-//!   measures ([`crate::runmodel::fitted_channels`]: `y_m`, `pA_Pa` of lift traces, `q_m3s`,
-//!   `pl_Pa` of static tests), every row with a finite measurement gives
-//!   `r = (model - data) / sigma_{run,channel}`. Blocks are run x channel (`run/channel`), the
-//!   unit of the effective-sample-size correction.
+//! * **Residuals**: [`problem`], the one dataset problem `fit` and `diagnose` share
+//!   ([`DatasetProblem`] on a [`ProblemData`]): for every training run and every channel the
+//!   model predicts and the run measures ([`crate::runmodel::fitted_channels`]: `y_m`, `pA_Pa`
+//!   of lift traces, `q_m3s`, `pl_Pa` of static tests), every row with a finite measurement
+//!   gives `r = (model - data) / sigma_{run,channel}`. Blocks are run x channel
+//!   (`run/channel`), the unit of the effective-sample-size correction. A fit uses
+//!   [`ProblemOptions::FIT`]: every row, no nuisances, the model's effects on every run.
 //! * **Weights**: [`weights`] (noise from second differences, quantisation floor, optional
 //!   second pass from the first fit's residuals).
 //! * **Parameters**: [`setup`] (default free sets per device kind, the bounds table, start
@@ -27,26 +29,30 @@
 //! and uses relative steps of `1e-3` for lift-trace datasets (see its doc).
 
 pub mod output;
+pub mod problem;
 pub mod setup;
 pub mod weights;
 
 use std::collections::BTreeMap;
-use std::ops::Range;
 
 use ehva_data::{Dataset, TestKind};
 use ehva_sim::Params;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::runmodel::{fitted_channels, predict, run_params, Model, ModelError, Prediction};
-use ehva_estimate::error::{EvalError, FitError};
+use crate::runmodel::{fitted_channels, predict, Model, ModelError, Prediction};
+use ehva_estimate::error::FitError;
 use ehva_estimate::fit::{fit_with_progress, FitOptions, FitResult, Phase, Progress};
 use ehva_estimate::params::ParamSet;
-use ehva_estimate::problem::{Block, Problem};
+use ehva_estimate::problem::Problem;
 use ehva_estimate::stats::{
     aic, bic, effective_sample_size, gaussian_loglik, lag1_autocorrelation,
 };
 
+pub use problem::{
+    params_at, DatasetProblem, Layout, LayoutError, ProblemData, ProblemOptions, Slot,
+    INITIAL_PRESSURE,
+};
 pub use setup::{
     default_bounds, default_free, free_symbols, param_set, SetupError, DEFAULT_BOUNDS,
 };
@@ -80,202 +86,6 @@ impl DataFitError {
                     | FitError::UnboundedMultiStart(_)
             ),
         }
-    }
-}
-
-/// One run's channel in the residual vector.
-#[derive(Debug, Clone)]
-struct Slot {
-    channel: &'static str,
-    /// Rows of the run with a finite measurement.
-    rows: Vec<usize>,
-    y: Vec<f64>,
-    sigma: f64,
-}
-
-/// The weighted least-squares problem of a dataset's training runs.
-pub struct DatasetProblem<'a> {
-    model: &'a Model,
-    ds: &'a Dataset,
-    set: ParamSet,
-    /// Training runs (dataset indices), in dataset order.
-    runs: Vec<usize>,
-    /// Per training run: its slots and where its residuals start.
-    slots: Vec<(Vec<Slot>, usize)>,
-    n: usize,
-}
-
-fn run_slots(ds: &Dataset, ri: usize, weights: &Weights) -> Result<Vec<Slot>, SetupError> {
-    let run = &ds.runs[ri];
-    let chans = fitted_channels(run);
-    if chans.is_empty() {
-        return Err(SetupError::Run {
-            run: run.id.clone(),
-            reason: format!(
-                "no measured channel the model predicts (a {} run needs {})",
-                run.test,
-                run.test.measured_columns().join(", ")
-            ),
-        });
-    }
-    let mut out = Vec::new();
-    for ch in chans {
-        let col = run.table.get(ch).expect("fitted channel is measured");
-        let rows: Vec<usize> = (0..col.len()).filter(|&i| col[i].is_finite()).collect();
-        let noise = weights.get(&run.id, ch).ok_or_else(|| SetupError::Run {
-            run: run.id.clone(),
-            reason: format!("no weight for channel `{ch}`"),
-        })?;
-        if !(noise.sigma.is_finite() && noise.sigma > 0.0) {
-            return Err(SetupError::Run {
-                run: run.id.clone(),
-                reason: format!("channel `{ch}`: sigma {} is not positive", noise.sigma),
-            });
-        }
-        out.push(Slot {
-            channel: ch,
-            y: rows.iter().map(|&i| col[i]).collect(),
-            rows,
-            sigma: noise.sigma,
-        });
-    }
-    Ok(out)
-}
-
-impl<'a> DatasetProblem<'a> {
-    /// The problem of `runs` (dataset indices) with free parameters `set` and `weights`.
-    pub fn new(
-        model: &'a Model,
-        ds: &'a Dataset,
-        set: &ParamSet,
-        runs: &[usize],
-        weights: &Weights,
-    ) -> Result<Self, SetupError> {
-        if runs.is_empty() {
-            return Err(SetupError::NoTrainingRuns);
-        }
-        let mut sorted = runs.to_vec();
-        sorted.sort_unstable();
-        sorted.dedup();
-        if let Some(&bad) = sorted.iter().find(|&&i| i >= ds.runs.len()) {
-            return Err(SetupError::BadRun(bad));
-        }
-        let mut slots = Vec::new();
-        let mut n = 0;
-        for &ri in &sorted {
-            let s = run_slots(ds, ri, weights)?;
-            let start = n;
-            n += s.iter().map(|s| s.rows.len()).sum::<usize>();
-            slots.push((s, start));
-        }
-        Ok(DatasetProblem {
-            model,
-            ds,
-            set: set.clone(),
-            runs: sorted,
-            slots,
-            n,
-        })
-    }
-
-    /// Training runs (dataset indices).
-    pub fn runs(&self) -> &[usize] {
-        &self.runs
-    }
-
-    /// The parameters run `ri` (any run of the dataset) sees at the free values `theta`: the
-    /// model's, shared free values, the run's own settings, then its per-run free values.
-    pub fn run_params(&self, theta: &[f64], ri: usize) -> Result<Params, ModelError> {
-        params_at(self.model, self.ds, &self.set, theta, ri)
-    }
-
-    /// Simulates run `ri` at `theta`.
-    pub fn simulate(&self, theta: &[f64], ri: usize) -> Result<Prediction, ModelError> {
-        let p = self.run_params(theta, ri)?;
-        predict(self.model, &p, self.ds.device.kind, &self.ds.runs[ri])
-    }
-
-    fn run_residuals(&self, theta: &[f64], k: usize) -> Result<Vec<f64>, EvalError> {
-        let ri = self.runs[k];
-        let pred = self
-            .simulate(theta, ri)
-            .map_err(|e| EvalError::Failed(e.to_string()))?;
-        let mut out = Vec::new();
-        for s in &self.slots[k].0 {
-            let m =
-                channel_of(&pred, s.channel, &self.ds.runs[ri].id).map_err(EvalError::Failed)?;
-            out.extend(s.rows.iter().zip(&s.y).map(|(&i, y)| (m[i] - y) / s.sigma));
-        }
-        Ok(out)
-    }
-}
-
-fn channel_of<'p>(pred: &'p Prediction, channel: &str, run: &str) -> Result<&'p [f64], String> {
-    pred.channel(channel)
-        .ok_or_else(|| format!("run `{run}`: the model does not predict `{channel}`"))
-}
-
-fn params_at(
-    model: &Model,
-    ds: &Dataset,
-    set: &ParamSet,
-    theta: &[f64],
-    ri: usize,
-) -> Result<Params, ModelError> {
-    let run = &ds.runs[ri];
-    let sim = |source| ModelError::Sim {
-        run: run.id.clone(),
-        source,
-    };
-    let mut p = model.params.clone();
-    for (spec, &v) in set.free_specs().zip(theta) {
-        if spec.group.is_none() {
-            p.set(&spec.symbol, v).map_err(sim)?;
-        }
-    }
-    let mut q = run_params(&p, run)?;
-    for (spec, &v) in set.free_specs().zip(theta) {
-        if spec.group.as_deref() == Some(run.id.as_str()) {
-            q.set(&spec.symbol, v).map_err(sim)?;
-        }
-    }
-    Ok(q)
-}
-
-impl Problem for DatasetProblem<'_> {
-    fn n_residuals(&self) -> usize {
-        self.n
-    }
-
-    fn residuals(&self, theta: &[f64], out: &mut [f64]) -> Result<(), EvalError> {
-        let parts: Vec<Result<Vec<f64>, EvalError>> = (0..self.runs.len())
-            .into_par_iter()
-            .map(|k| self.run_residuals(theta, k))
-            .collect();
-        for (k, part) in parts.into_iter().enumerate() {
-            let r = part?;
-            let start = self.slots[k].1;
-            out[start..start + r.len()].copy_from_slice(&r);
-        }
-        Ok(())
-    }
-
-    fn blocks(&self) -> Vec<Block> {
-        let mut out = Vec::new();
-        for (k, (slots, start)) in self.slots.iter().enumerate() {
-            let mut at = *start;
-            for s in slots {
-                let range: Range<usize> = at..at + s.rows.len();
-                at = range.end;
-                if !range.is_empty() {
-                    out.push(Block {
-                        name: format!("{}/{}", self.ds.runs[self.runs[k]].id, s.channel),
-                        range,
-                    });
-                }
-            }
-        }
-        out
     }
 }
 
@@ -477,7 +287,7 @@ pub fn evaluate(
                 error: Some(e),
                 channels: BTreeMap::new(),
             };
-            let pred = match params_at(model, ds, set, theta, ri)
+            let pred = match params_at(&model.params, run, set, theta)
                 .and_then(|p| predict(model, &p, ds.device.kind, run))
             {
                 Ok(p) => p,

@@ -13,13 +13,14 @@
 //!   profiles were not computed) and
 //!   `[per_run.<id>]` for per-run estimates.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 
 use ehva_sim::Params;
 use serde::Serialize;
 
 use super::{DatasetFit, InfoCriteria, SigmaMethod};
+use crate::paramfile::fmt_f64;
 use ehva_estimate::fit::{Flag, ParamReport, SymMatrix};
 use ehva_estimate::multistart::MultiStartSummary;
 
@@ -163,19 +164,6 @@ pub fn fit_json<'a>(fit: &'a DatasetFit, fixed: &'a BTreeMap<String, f64>) -> Fi
     }
 }
 
-/// Shortest round-trip form that TOML reads as a float.
-fn fmt_f64(v: f64) -> String {
-    if v.is_infinite() {
-        return "\"inf\"".into();
-    }
-    let s = format!("{v:?}");
-    if s.contains(['.', 'e', 'E']) {
-        s
-    } else {
-        format!("{s}.0")
-    }
-}
-
 fn unit(symbol: &str) -> &'static str {
     Params::unit(symbol).unwrap_or("")
 }
@@ -187,7 +175,7 @@ pub fn param_toml(fit: &DatasetFit, fixed: &BTreeMap<String, f64>, header: &str)
         let _ = writeln!(s, "# {line}");
     }
     let r = &fit.result;
-    let free: std::collections::BTreeSet<&str> = fit
+    let free: BTreeSet<&str> = fit
         .params
         .free_specs()
         .filter(|p| p.group.is_none())
@@ -237,10 +225,34 @@ fn show(v: f64) -> String {
     }
 }
 
-/// The readable fit report (stdout of `ehva fit`).
+/// The readable fit report (stdout of `ehva fit`): what was fitted, the parameters, the
+/// strong correlations, the cost and information criteria, the residuals per run, the noise
+/// weights and the warnings.
 pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
-    let r = &fit.result;
     let mut s = String::new();
+    heading(&mut s, fit, fixed);
+    parameter_table(&mut s, fit);
+    correlations(&mut s, &fit.result.correlation);
+    cost_summary(&mut s, fit);
+    let chans: BTreeSet<&String> = fit
+        .runs
+        .values()
+        .flat_map(|rr| rr.channels.keys())
+        .collect();
+    run_residuals(&mut s, fit, &chans);
+    noise_weights(&mut s, fit, &chans);
+    if !fit.warnings.is_empty() {
+        let _ = writeln!(s, "\nwarnings:");
+        for w in &fit.warnings {
+            let _ = writeln!(s, "  - {w}");
+        }
+    }
+    s
+}
+
+/// The dataset, runs and effects; the fixed file's symbols; the multi-start's minima.
+fn heading(s: &mut String, fit: &DatasetFit, fixed: &BTreeMap<String, f64>) {
+    let r = &fit.result;
     let _ = writeln!(
         s,
         "fit of {} ({}; {} training run{} of {}; {} residuals), effects: {}",
@@ -286,13 +298,18 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
             }
         }
     }
+}
+
+/// One line per free parameter: value, standard error, profile interval, unit, and a note
+/// (at a bound, not identifiable).
+fn parameter_table(s: &mut String, fit: &DatasetFit) {
     let _ = writeln!(s);
     let _ = writeln!(
         s,
         "{:<14} {:>13} {:>11} {:>27}  {:<16} note",
         "parameter", "value", "stderr", "95 % interval (profile)", "unit"
     );
-    for d in &r.details {
+    for d in &fit.result.details {
         let ci = |e: Option<f64>| e.map(show).unwrap_or_else(|| "open".into());
         let note = if let Some(b) = d.at_bound {
             format!(
@@ -325,7 +342,10 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
             note
         );
     }
-    let c = &r.correlation;
+}
+
+/// The pairs with `|r| > 0.5`, strongest first.
+fn correlations(s: &mut String, c: &SymMatrix) {
     let mut pairs = Vec::new();
     for a in 0..c.symbols.len() {
         for b in a + 1..c.symbols.len() {
@@ -343,6 +363,11 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
             let _ = writeln!(s, "  {a:<12} {b:<12} {v:+.3}");
         }
     }
+}
+
+/// Cost, sample sizes, convergence and the information criteria.
+fn cost_summary(s: &mut String, fit: &DatasetFit) {
+    let r = &fit.result;
     let _ = writeln!(
         s,
         "\ncost {:.6e} (sum of squared weighted residuals), n = {}, n_eff = {:.0}, s^2 = {:.4}, {} ({} iterations, {} residual evaluations{})",
@@ -360,14 +385,13 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
         "log-likelihood {:.3e}, AIC {:.6e}, BIC {:.6e} (k = {}; scaled by n_eff: compare models with the same weights and n_eff)",
         fit.info.loglik, fit.info.aic, fit.info.bic, fit.info.k
     );
-    let chans: std::collections::BTreeSet<&String> = fit
-        .runs
-        .values()
-        .flat_map(|rr| rr.channels.keys())
-        .collect();
+}
+
+/// One line per run: RMS, weighted RMS and lag-1 autocorrelation per channel.
+fn run_residuals(s: &mut String, fit: &DatasetFit, chans: &BTreeSet<&String>) {
     let _ = writeln!(s, "\nper-run residuals (model - data), RMS in SI units [weighted RMS, lag-1 autocorrelation]:");
     let mut head = format!("{:<24}", "run");
-    for ch in &chans {
+    for ch in chans {
         head.push_str(&format!(" {:>32}", ch));
     }
     let _ = writeln!(s, "{head}");
@@ -379,7 +403,7 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
         if let Some(e) = &rr.error {
             line.push_str(&format!(" simulation failed: {e}"));
         } else {
-            for ch in &chans {
+            for ch in chans {
                 match rr.channels.get(*ch) {
                     Some(c) => line.push_str(&format!(
                         " {:>32}",
@@ -391,8 +415,12 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
         }
         let _ = writeln!(s, "{line}");
     }
+}
+
+/// The range of the noise sigmas (the weights) per channel over the runs.
+fn noise_weights(s: &mut String, fit: &DatasetFit, chans: &BTreeSet<&String>) {
     let mut sig = String::new();
-    for ch in &chans {
+    for ch in chans {
         let v: Vec<f64> = fit
             .weights
             .channels
@@ -407,11 +435,4 @@ pub fn report_text(fit: &DatasetFit, fixed: &BTreeMap<String, f64>) -> String {
         }
     }
     let _ = writeln!(s, "noise sigma per channel (weights):{sig}");
-    if !fit.warnings.is_empty() {
-        let _ = writeln!(s, "\nwarnings:");
-        for w in &fit.warnings {
-            let _ = writeln!(s, "  - {w}");
-        }
-    }
-    s
 }

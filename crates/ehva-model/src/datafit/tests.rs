@@ -558,3 +558,187 @@ fn lift_fit_recovers_drive_parameters() {
         "{covered} of {n_intervals} intervals cover the truth"
     );
 }
+
+/// The one dataset problem: a fit's (`DatasetProblem::new`) and a diagnosis' options lay out
+/// and evaluate an undecimated static dataset identically; decimation takes every k-th row
+/// of the data while the weights stay those of every row.
+#[test]
+fn fit_and_diagnosis_options_share_layout_residuals_and_weights() {
+    let truth = flow_truth();
+    let ds = flow_dataset(&truth, &[2.0, 4.0], 201, 2.0e-7, 9);
+    let base = crate::runmodel::device_params(&ds, &Params::default()).unwrap();
+    let model = Model::new(base, EffectSet::NONE);
+    let free: Vec<String> = ["x0S", "K_QS"].iter().map(|s| s.to_string()).collect();
+    let all: Vec<usize> = (0..ds.runs.len()).collect();
+    let set = param_set(&model, &ds, &free, &[], &all, &BTreeMap::new()).unwrap();
+    let weights = data_weights(&ds, &all, &BTreeMap::new()).unwrap();
+    // runs are taken in dataset order, once each
+    let fit = DatasetProblem::new(&model, &ds, &set, &[3, 1, 0, 2, 1], &weights).unwrap();
+    assert_eq!(fit.runs(), &[0, 1, 2, 3]);
+    assert!(fit
+        .data()
+        .fit_runs
+        .iter()
+        .all(|r| matches!(r, std::borrow::Cow::Borrowed(_))));
+    let diag = ProblemData::new(
+        &ds,
+        model.clone(),
+        weights.clone(),
+        ProblemOptions::diagnosis(1000),
+    );
+    let lay = diag.layout(&all).unwrap();
+    assert_eq!(lay.n, fit.n_residuals());
+    assert_eq!(lay.blocks, fit.blocks());
+    assert_eq!(lay.blocks[1].name, format!("{}/q_m3s", ds.runs[1].id));
+    let theta = vec![1.5e-5, 8e-4];
+    let mut r_fit = vec![0.0; fit.n_residuals()];
+    fit.residuals(&theta, &mut r_fit).unwrap();
+    let r_diag = diag.residuals(&lay, EffectSet::NONE, &set, &theta).unwrap();
+    assert_eq!(r_fit, r_diag);
+    assert_eq!(lay.n_eff(&r_diag), fit.layout().n_eff(&r_fit));
+    assert!(lay.n_eff(&r_diag) <= lay.n as f64);
+    // a subset in the order given
+    let sub = diag.layout(&[2, 0]).unwrap();
+    assert_eq!(sub.runs, vec![2, 0]);
+    assert_eq!(sub.starts, vec![0, 201]);
+    assert_eq!(
+        sub.slots[1][0].y,
+        ds.runs[0].table.get("q_m3s").unwrap().to_vec()
+    );
+
+    // decimated: every 3rd row of 201 (ceil(201 / 70) = 3), weights from every row
+    let dec = ProblemData::new(
+        &ds,
+        model.clone(),
+        weights.clone(),
+        ProblemOptions::diagnosis(70),
+    );
+    assert_eq!(dec.decimation, vec![3; 4]);
+    assert_eq!(dec.fit_runs[0].table.n_rows(), 67);
+    let lay = dec.layout(&[0]).unwrap();
+    let q = ds.runs[0].table.get("q_m3s").unwrap();
+    let every_third: Vec<f64> = q.iter().step_by(3).copied().collect();
+    assert_eq!(lay.slots[0][0].y, every_third);
+    assert_eq!(
+        lay.slots[0][0].sigma,
+        weights.get(&ds.runs[0].id, "q_m3s").unwrap().sigma
+    );
+    // predictions on every row when asked
+    let full = dec
+        .predict_run(EffectSet::NONE, &set, &theta, 0, true)
+        .unwrap();
+    assert_eq!(full.channel("q_m3s").unwrap().len(), 201);
+    let short = dec
+        .predict_run(EffectSet::NONE, &set, &theta, 0, false)
+        .unwrap();
+    assert_eq!(short.channel("q_m3s").unwrap().len(), 67);
+
+    // a channel without a weight is bad input naming run and channel
+    let mut w = weights.clone();
+    w.channels.remove(&ds.runs[2].id);
+    let err = DatasetProblem::new(&model, &ds, &set, &all, &w)
+        .err()
+        .unwrap();
+    assert_eq!(
+        err.to_string(),
+        format!("run `{}`: no weight for channel `q_m3s`", ds.runs[2].id)
+    );
+    assert!(DatasetProblem::new(&model, &ds, &set, &[], &weights).is_err());
+    assert!(DatasetProblem::new(&model, &ds, &set, &[7], &weights).is_err());
+}
+
+/// Parameter mapping: shared free values, then the run's own settings, then its per-run
+/// values; the initial-pressure nuisance is no model parameter.
+#[test]
+fn parameters_apply_shared_values_then_run_settings_then_per_run_values() {
+    use ehva_estimate::params::ParamSpec;
+    let truth = flow_truth();
+    let mut ds = flow_dataset(&truth, &[2.0], 21, 2.0e-7, 1);
+    ds.runs[0]
+        .conditions
+        .insert("spring_preload_N".into(), 150.0);
+    let id0 = ds.runs[0].id.clone();
+    let id1 = ds.runs[1].id.clone();
+    let set = ParamSet::new(vec![
+        ParamSpec::bounded("F_0", 100.0, 0.0, 2000.0),
+        ParamSpec::bounded("C", 10.0, 0.0, 1000.0),
+        ParamSpec::bounded("C", 20.0, 0.0, 1000.0).in_group(&id0),
+        ParamSpec::bounded("F_t", 30.0, 0.0, 300.0).in_group(&id1),
+        ParamSpec::bounded(INITIAL_PRESSURE, 1e5, 0.0, 2e5).in_group(&id0),
+    ])
+    .unwrap();
+    let theta = set.free_values();
+    let base = Params::default();
+    let p0 = params_at(&base, &ds.runs[0], &set, &theta).unwrap();
+    // the run's preload overrides the shared F_0; its own C overrides the shared one
+    assert_eq!(p0.F_0, 150.0);
+    assert_eq!(p0.C, 20.0);
+    assert_eq!(p0.F_t, base.F_t);
+    let p1 = params_at(&base, &ds.runs[1], &set, &theta).unwrap();
+    assert_eq!(p1.F_0, 100.0);
+    assert_eq!(p1.C, 10.0);
+    assert_eq!(p1.F_t, 30.0);
+}
+
+/// Lift traces: a diagnosis writes the rest mean into the fitting copy's first row and starts
+/// from it; a fit leaves the run alone and the simulation reads the rest mean itself. The
+/// residuals agree to the bit, and compare with the recorded first sample in both.
+#[test]
+fn settled_initial_pressure_starts_lift_traces_where_a_fit_does() {
+    let truth = Params::default();
+    let ds = lift_dataset(&truth, &[("p10", 10.0, -10.0)], 0.02, 3);
+    let model = Model::new(
+        crate::runmodel::device_params(&ds, &Params::default()).unwrap(),
+        EffectSet::NONE,
+    );
+    let all = vec![0];
+    let set = param_set(&model, &ds, &["C".to_string()], &[], &all, &BTreeMap::new()).unwrap();
+    let weights = data_weights(&ds, &all, &BTreeMap::new()).unwrap();
+    let fit = DatasetProblem::new(&model, &ds, &set, &all, &weights).unwrap();
+    assert_eq!(fit.data().rest_rows, vec![0]);
+    let diag = ProblemData::new(
+        &ds,
+        model.clone(),
+        weights.clone(),
+        ProblemOptions::diagnosis(10),
+    );
+    // never decimated; 2 ms at rest at 50 kHz
+    assert_eq!(diag.decimation, vec![1]);
+    assert_eq!(diag.rest_rows, vec![100]);
+    let pa = ds.runs[0].table.get("pA_Pa").unwrap();
+    let mean = pa[..100].iter().sum::<f64>() / 100.0;
+    assert_eq!(diag.initial_pressure(0), Some(mean));
+    assert_eq!(fit.data().initial_pressure(0), Some(pa[0]));
+    let lay = diag.layout(&all).unwrap();
+    let theta = set.free_values();
+    let r_diag = diag.residuals(&lay, EffectSet::NONE, &set, &theta).unwrap();
+    let mut r_fit = vec![0.0; fit.n_residuals()];
+    fit.residuals(&theta, &mut r_fit).unwrap();
+    assert_eq!(r_fit, r_diag);
+    let y_pa = &lay.slots[0]
+        .iter()
+        .find(|s| s.channel == "pA_Pa")
+        .unwrap()
+        .y;
+    assert_eq!(y_pa[0], pa[0]);
+    // the nuisance starts at the settled value
+    let specs = diag.initial_pressure_specs();
+    assert_eq!(specs.len(), 1);
+    assert_eq!(specs[0].value, mean);
+}
+
+/// Per-run effects: a diagnosis drops `sensor_lag` on an untimed static run; a fit keeps the
+/// model's effects on every run (and a run that cannot carry one fails to simulate).
+#[test]
+fn per_run_effects_only_with_the_option() {
+    let ds = flow_dataset(&flow_truth(), &[2.0], 21, 2.0e-7, 1);
+    let model = Model::new(Params::default(), EffectSet::NONE);
+    let w = Weights::default();
+    let fit = ProblemData::new(&ds, model.clone(), w.clone(), ProblemOptions::FIT);
+    let diag = ProblemData::new(&ds, model, w, ProblemOptions::diagnosis(100));
+    let lag = EffectSet::NONE.with(ehva_sim::Effect::SensorLag);
+    assert_eq!(fit.run_effects(lag, 0), lag);
+    assert_eq!(diag.run_effects(lag, 0), EffectSet::NONE);
+    let hyst = EffectSet::NONE.with(ehva_sim::Effect::Hysteresis);
+    assert_eq!(diag.run_effects(hyst, 0), hyst);
+}

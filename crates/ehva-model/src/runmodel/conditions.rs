@@ -3,26 +3,37 @@
 //! before they start (so that a missing condition is named with its run and key up front, not
 //! reported as a failed evaluation in the middle of a multi-start).
 //!
-//! DATA.md's required conditions are checked by the readers; this adds what the physics needs
-//! beyond them: the supply pressure of a `pressure_flow` run (the absolute pressure level of
-//! the leaking edges, MODEL.md 2), the fixed input of a `pressure_flow` run, an input column
-//! and, for lift traces, `t_s`, and `[run.params]` keys that are section 5 symbols.
+//! DATA.md's required conditions are checked by the readers; each device adds what its physics
+//! needs beyond them ([`super::Device::check_run`]). For the devices fed from a supply
+//! ([`check_supplied`]): the supply pressure of a `pressure_flow` run too (the absolute
+//! pressure level of the leaking edges, MODEL.md 2), the fixed input of a `pressure_flow` run,
+//! an input column and, for lift traces, `t_s`, the device's own (the edge of a 3-way
+//! `no_load_flow` run), and `[run.params]` keys that are section 5 symbols; the ER valve's are
+//! in `er.rs`.
 
 use ehva_data::{DeviceKind, Run, TestKind};
 
 use super::{run_overrides, ModelError};
 
 /// Checks that run `run` of a `kind` dataset carries every condition and column the model
-/// needs; the error names the run and the missing key.
+/// needs; the error names the run and the missing key. Each device decides
+/// ([`super::Device::check_run`]).
 pub fn check_run(kind: DeviceKind, run: &Run) -> Result<(), ModelError> {
+    super::device(kind).check_run(run)
+}
+
+/// What a run of a device fed from a supply (the drives, the 3-way and 4-way stands) must
+/// carry: the supply pressure, `t_s` of a lift trace, the fixed input of a `pressure_flow` run
+/// or else an input column; then the device's `own` conditions; then `[run.params]` keys that
+/// are section 5 symbols.
+pub(super) fn check_supplied(
+    run: &Run,
+    own: impl FnOnce(&Run) -> Result<(), ModelError>,
+) -> Result<(), ModelError> {
     let bad = |message: String| ModelError::Run {
         run: run.id.clone(),
         message,
     };
-    if kind == DeviceKind::ServovalveEr {
-        // field-driven tests with their own conditions (docs/DATA-EXTENSIONS.md)
-        return super::er::check_run(run);
-    }
     if run.supply_pressure_pa().is_none() {
         return Err(bad(format!(
             "the model needs `supply_pressure_Pa` for this run (a {} run; the condition is missing)",
@@ -41,12 +52,7 @@ pub fn check_run(kind: DeviceKind, run: &Run) -> Result<(), ModelError> {
     } else if run.test.needs_input_column() && run.input().is_none() {
         return Err(bad("no input column (`u_V` or `i_A`)".into()));
     }
-    if kind == DeviceKind::ServovalveThreeWay
-        && run.test == TestKind::NoLoadFlow
-        && run.edge.is_none()
-    {
-        return Err(bad("a 3-way no_load_flow run needs `edge`".into()));
-    }
+    own(run)?;
     run_overrides(run)?;
     Ok(())
 }

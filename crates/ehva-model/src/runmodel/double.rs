@@ -1,45 +1,70 @@
-//! Run model of the double-acting valve drive (MODEL.md 3.4, kind `valve_drive_double`): the
+//! The double-acting valve drive (MODEL.md 3.4, kind `valve_drive_double`): the
 //! lift trace of [`ehva_sim::drive::double`] with both chamber pressures, returned as
 //! [`Prediction::Lift`] (`pb_pa` filled) so that metrics, figures, fit and diagnosis treat it
 //! like the single-acting drive's.
 
-use ehva_data::Run;
+use ehva_data::{DeviceKind, Run, TestKind};
 use ehva_sim::drive::double::{initial_pressures, simulate_lift_double};
-use ehva_sim::{Params, SimError};
+use ehva_sim::{Effect, Params, SimError, Target};
 
+use super::conditions::check_supplied;
+use super::device::Device;
 use super::{initial_rest_mean, LiftInputs, Model, ModelError, Prediction};
 
-/// Simulates a lift trace of the double-acting drive. `pa0_pa` as in [`super::predict_from`]
-/// (a fit may estimate chamber A's initial pressure); chamber B starts at the rest mean of the
-/// run's `pB_Pa` samples, read like `pA_Pa` ([`super::initial_chamber_pressure`]), and either
-/// chamber without a measurement by the rule of MODEL.md 3.4 ([`initial_pressures`]).
-pub(super) fn predict(
-    model: &Model,
-    p: &Params,
-    run: &Run,
-    pa0_pa: Option<f64>,
-) -> Result<Prediction, ModelError> {
-    let sim_err = |source: SimError| ModelError::Sim {
-        run: run.id.clone(),
-        source,
-    };
-    let supply = run.supply_pressure_pa().ok_or_else(|| ModelError::Run {
-        run: run.id.clone(),
-        message: "the model needs `supply_pressure_Pa` for this run".into(),
-    })?;
-    let li = LiftInputs::new(run, supply, run.tank_pressure_pa().unwrap_or(0.0))?;
-    let measured = |column: &str| initial_rest_mean(run, column).map(|(v, _)| v);
-    let (pa0, pb0) = initial_pressures(
-        p,
-        model.servovalve,
-        li.input,
-        supply,
-        pa0_pa.or_else(|| measured("pA_Pa")),
-        measured("pB_Pa"),
-    );
-    let out = simulate_lift_double(p, model.effects, &li.run(pa0), pb0, &li.opts(model))
-        .map_err(sim_err)?;
-    Ok(Prediction::Lift(out))
+/// The double-acting drive.
+pub(super) struct DoubleDrive;
+
+impl Device for DoubleDrive {
+    fn kind(&self) -> DeviceKind {
+        DeviceKind::ValveDriveDouble
+    }
+
+    fn channels(&self, test: TestKind) -> &'static [&'static str] {
+        match test {
+            TestKind::LiftTrace => &["y_m", "pA_Pa", "pB_Pa", "x_m", "i_A"],
+            _ => &[],
+        }
+    }
+
+    /// MODEL.md 3.4: the dynamic table except `seat_compliance` (not defined for this drive).
+    fn effect_applies(&self, e: Effect) -> bool {
+        e.acts_on(Target::DriveDouble)
+    }
+
+    fn check_run(&self, run: &Run) -> Result<(), ModelError> {
+        check_supplied(run, |_| Ok(()))
+    }
+
+    /// A lift trace with both chamber pressures. `pa0_pa` as in [`super::predict_from`] (a fit
+    /// may estimate chamber A's initial pressure); chamber B starts at the rest mean of the
+    /// run's `pB_Pa` samples, read like `pA_Pa` ([`super::initial_chamber_pressure`]), and
+    /// either chamber without a measurement by the rule of MODEL.md 3.4
+    /// ([`initial_pressures`]).
+    fn predict(
+        &self,
+        model: &Model,
+        p: &Params,
+        run: &Run,
+        pa0_pa: Option<f64>,
+    ) -> Result<Prediction, ModelError> {
+        let sim_err = |source: SimError| ModelError::Sim {
+            run: run.id.clone(),
+            source,
+        };
+        let li = LiftInputs::of_run(self.kind(), run)?;
+        let measured = |column: &str| initial_rest_mean(run, column).map(|(v, _)| v);
+        let (pa0, pb0) = initial_pressures(
+            p,
+            model.servovalve,
+            li.input,
+            li.supply_pa,
+            pa0_pa.or_else(|| measured("pA_Pa")),
+            measured("pB_Pa"),
+        );
+        let out = simulate_lift_double(p, model.effects, &li.run(pa0), pb0, &li.opts(model))
+            .map_err(sim_err)?;
+        Ok(Prediction::Lift(out))
+    }
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
-//! Run model of the dynamic servovalve tests (DATA.md `step_response`, `frequency_response`)
-//! for any servovalve model: reduced (MODEL.md 1.2), two-stage (1.3) and flapper-nozzle (1.4),
-//! and the static stands of the flapper-nozzle model at its rest state.
+//! The 4-way servovalve's dynamic tests (DATA.md `step_response`, `frequency_response`) for any
+//! servovalve model: reduced (MODEL.md 1.2), two-stage (1.3) and flapper-nozzle (1.4), and the
+//! static stands of the flapper-nozzle model at its rest state. The stand device (`stand.rs`)
+//! hands these runs here.
 //!
 //! - Step response: the model is driven by the measured `i_A` (linear between rows) from rest
 //!   at the first row. Channels `q_m3s` and `x_m` (every model), `pd_Pa`, `p1L_Pa`, `p1D_Pa`
@@ -27,7 +28,7 @@ use ehva_sim::freqresp::{
     bode_rows, first_crossing_hz, periodic_fundamental, Fundamental, PeriodicError, PeriodicOptions,
 };
 use ehva_sim::statics::{self, StaticRun, StaticTest, ValveKind};
-use ehva_sim::{Effect, EffectSet, Input, Params, ServovalveModel, SimError};
+use ehva_sim::{Effect, EffectSet, Input, Params, ServovalveModel, SimError, Target};
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
 
@@ -70,6 +71,17 @@ fn bad(run: &Run, message: String) -> ModelError {
     }
 }
 
+/// The channels of a dynamic test: the flow and spool position of a step response and the
+/// flapper-nozzle pilot's pressures (`pd_Pa`, `p1L_Pa`, `p1D_Pa`; other models leave them
+/// out), or the Bode rows of a frequency response.
+pub(super) fn channels(test: TestKind) -> &'static [&'static str] {
+    match test {
+        TestKind::StepResponse => &["q_m3s", "x_m", "pd_Pa", "p1L_Pa", "p1D_Pa"],
+        TestKind::FrequencyResponse => &["amplitude_dB", "phase_deg"],
+        _ => &[],
+    }
+}
+
 /// Whether effect `e` acts on a `test` run (step or frequency response) of `model` (module
 /// doc); the others are at their nulls there.
 pub fn effect_acts(e: Effect, model: ServovalveModel, test: TestKind) -> bool {
@@ -77,23 +89,10 @@ pub fn effect_acts(e: Effect, model: ServovalveModel, test: TestKind) -> bool {
         // the flow meter of a step response (a sweep is reduced to its fundamental)
         return test == TestKind::StepResponse;
     }
-    match model {
-        ServovalveModel::FlapperNozzle => matches!(
-            e,
-            Effect::Hysteresis | Effect::SpoolFriction | Effect::FlapperNullBias
-        ),
-        ServovalveModel::TwoStage => matches!(
-            e,
-            Effect::Hysteresis
-                | Effect::SpoolFriction
-                | Effect::ClearanceLeakage
-                | Effect::LaminarTransition
-        ),
-        ServovalveModel::Reduced => matches!(
-            e,
-            Effect::Hysteresis | Effect::ClearanceLeakage | Effect::LaminarTransition
-        ),
-    }
+    // the spool's own effects; the reduced and two-stage tests meter through the edge law
+    // (the flapper-nozzle model's flow is its spool's)
+    e.acts_on(Target::Spool(model))
+        || model != ServovalveModel::FlapperNozzle && e.acts_on(Target::Edges)
 }
 
 /// The effects of `effects` that act on the dynamic tests of `model` (the flow meter's

@@ -1,4 +1,4 @@
-//! Run model of the ER pilot-stage servovalve (MODEL.md 6, kind `servovalve_er`): its tests
+//! The ER pilot-stage servovalve (MODEL.md 6, kind `servovalve_er`): its tests
 //! and conditions are documented in `docs/DATA-EXTENSIONS.md`.
 //!
 //! - `er_pressure_drop`: one ER valve's drop `dp_Pa` at `q_m3s` and `e_kVmm` (MODEL.md 6.1).
@@ -10,18 +10,59 @@
 
 use std::collections::BTreeMap;
 
-use ehva_data::{Run, TestKind};
+use ehva_data::{DeviceKind, Run, TestKind};
 use ehva_sim::er::dynamics::{frequency_response, ErOutput, SineTest};
 use ehva_sim::er::stage::MainStage;
 use ehva_sim::er::{control_pressures, ErLaw};
-use ehva_sim::{freqresp, Effect, Params, SimError};
+use ehva_sim::{freqresp, Effect, Params, SimError, Target};
 
+use super::device::Device;
 use super::{run_overrides, Model, ModelError, Prediction, Traces};
+
+/// The ER pilot-stage servovalve.
+pub(super) struct ErServovalve;
+
+impl Device for ErServovalve {
+    fn kind(&self) -> DeviceKind {
+        DeviceKind::ServovalveEr
+    }
+
+    fn channels(&self, test: TestKind) -> &'static [&'static str] {
+        match test {
+            TestKind::ErPressureDrop => &["dp_Pa"],
+            TestKind::FlowVsControlPressure | TestKind::FlowVsField => &["q_m3s"],
+            TestKind::FrequencyResponse => &["amplitude_dB", "phase_deg"],
+            _ => &[],
+        }
+    }
+
+    fn effect_applies(&self, e: Effect) -> bool {
+        effect_applies(e)
+    }
+
+    fn own_table(&self, e: Effect) -> Option<&'static str> {
+        effect_applies(e).then_some("ER-valve (MODEL.md 6)")
+    }
+
+    fn check_run(&self, run: &Run) -> Result<(), ModelError> {
+        check_run(run)
+    }
+
+    fn predict(
+        &self,
+        model: &Model,
+        p: &Params,
+        run: &Run,
+        _pa0_pa: Option<f64>,
+    ) -> Result<Prediction, ModelError> {
+        predict(model, p, run)
+    }
+}
 
 /// Which catalogue effects act on this device: the yield stress of the ER fluid (MODEL.md
 /// 6.4), which the Carreau law leaves out.
-pub(super) fn effect_applies(e: Effect) -> bool {
-    e == Effect::ErYieldStress
+fn effect_applies(e: Effect) -> bool {
+    e.acts_on(Target::ErValve)
 }
 
 fn bad(run: &Run, message: String) -> ModelError {
@@ -71,7 +112,7 @@ fn column<'a>(run: &'a Run, key: &str) -> Result<&'a [f64], ModelError> {
 }
 
 /// What a run of the ER valve must carry beyond DATA.md's readers (see the module doc).
-pub(super) fn check_run(run: &Run) -> Result<(), ModelError> {
+fn check_run(run: &Run) -> Result<(), ModelError> {
     match run.test {
         TestKind::ErPressureDrop => {
             column(run, "q_m3s")?;
@@ -112,7 +153,7 @@ pub(super) fn check_run(run: &Run) -> Result<(), ModelError> {
 }
 
 /// Simulates a run of the ER servovalve.
-pub(super) fn predict(model: &Model, p: &Params, run: &Run) -> Result<Prediction, ModelError> {
+fn predict(model: &Model, p: &Params, run: &Run) -> Result<Prediction, ModelError> {
     check_run(run)?;
     let sim = |source: SimError| ModelError::Sim {
         run: run.id.clone(),

@@ -1,4 +1,10 @@
 use super::*;
+use crate::plot::{Figure, Panel};
+use crate::series::{Band, Color, RefLine, Series, SeriesStyle};
+use crate::smooth::smooth_derivatives;
+use crate::ticks::format_sig;
+use crate::units::{Axis, PressureUnit, Unit};
+use crate::ReportError;
 use std::collections::HashMap;
 
 /// What a minimal XML checker found in an SVG document.

@@ -25,7 +25,7 @@
 
 use super::model::Drive;
 use super::{integrate_run, validate, LiftOutput, LiftRun, Mode, SimOptions};
-use crate::effects::{Effect, EffectSet};
+use crate::effects::{Effect, EffectSet, Target};
 use crate::params::{finite, positive, Params};
 use crate::servovalve;
 use crate::{Input, ServovalveModel, SimError};
@@ -120,9 +120,11 @@ pub fn simulate_lift_double(
             "pB0_Pa = {pb0_pa} is not finite"
         )));
     }
-    if effects.has(Effect::SeatCompliance) {
+    // the lift-trace effects MODEL.md 3.4 leaves out; the others are refused by Drive::new
+    let missing = |e: &Effect| e.acts_on(Target::Drive) && !e.acts_on(Target::DriveDouble);
+    if let Some(e) = effects.iter().find(missing) {
         return Err(SimError::EffectNotApplicable {
-            effect: Effect::SeatCompliance.name().to_string(),
+            effect: e.name().to_string(),
             what: "the double-acting drive (MODEL.md 3.4 does not define it)".to_string(),
         });
     }

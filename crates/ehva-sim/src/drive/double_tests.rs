@@ -376,7 +376,7 @@ fn effects_at_their_nulls_reproduce_the_baseline_bitwise() {
     let p = dparams();
     let applicable: Vec<Effect> = Effect::ALL
         .into_iter()
-        .filter(|e| e.domain().dynamic() && *e != Effect::SeatCompliance)
+        .filter(|e| e.acts_on(Target::DriveDouble))
         .collect();
     assert_eq!(applicable.len(), 9);
     for u_close in [-2.0, -10.0] {
@@ -398,7 +398,7 @@ fn inapplicable_effects_are_refused() {
     let o = SimOptions::default();
     for e in Effect::ALL
         .into_iter()
-        .filter(|e| !e.domain().dynamic() || *e == Effect::SeatCompliance)
+        .filter(|e| !e.acts_on(Target::DriveDouble))
     {
         let res = simulate_lift_double(&p, EffectSet::NONE.with(e), &r, 0.0, &o);
         assert!(
@@ -433,7 +433,7 @@ fn effects_act_on_the_double_drive() {
     let (_, base) = sim(&p, EffectSet::NONE, -10.0);
     for e in Effect::ALL
         .into_iter()
-        .filter(|e| e.domain().dynamic() && *e != Effect::SeatCompliance)
+        .filter(|e| e.acts_on(Target::DriveDouble))
     {
         let (_, out) = sim(&p, EffectSet::NONE.with(e), -10.0);
         let d = max_abs_diff(&out.y_m, &base.y_m);

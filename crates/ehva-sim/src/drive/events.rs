@@ -3,14 +3,16 @@
 //!
 //! Every event function `g` is oriented so that the event fires when `g` goes from negative to
 //! non-negative. Each step's dense output is sampled at quarter steps; the first sign change is
-//! refined by the Illinois method to 1e-13 s and the event placed on the trigger side. A state
-//! reset puts the new mode exactly on its boundary (`g = 0`); the next step then looks for `g`
-//! moving away (by halving towards the start) before it accepts a crossing, so a valve that
-//! leaves the stop and comes back within a fraction of a step is still seen.
+//! refined by the Illinois method of [`crate::roots`] to 1e-13 s and the event placed on the
+//! trigger side. A state reset puts the new mode exactly on its boundary (`g = 0`); the next
+//! step then looks for `g` moving away (by halving towards the start) before it accepts a
+//! crossing, so a valve that leaves the stop and comes back within a fraction of a step is
+//! still seen.
 
 use super::model::{Contact, Drive, Regime};
 use super::{Event, EventKind, Mode};
 use crate::integrate::{Step, Vector, NMAX};
+use crate::roots::{illinois, Illinois, Pick};
 
 /// What an event function watches.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -36,7 +38,14 @@ pub(crate) enum Trigger {
 }
 
 const SAMPLES: usize = 4;
-const ROOT_TOL_S: f64 = 1e-13;
+
+/// Event location on `[ta, tb]` with `g(ta) < 0 <= g(tb)`: the bracket closes to 1e-13 s and
+/// the event lands on its trigger side (`g >= 0`).
+const EVENT_ROOT: Illinois = Illinois {
+    tol_x: 1e-13,
+    tol_f: 0.0,
+    pick: Pick::SideOfB,
+};
 
 fn triggers(r: Regime, rigid: bool) -> &'static [Trigger] {
     match r.mode {
@@ -133,7 +142,7 @@ pub(crate) fn detect(
                 }
             }
             if ga < 0.0 && gb >= 0.0 {
-                found = Some(illinois(&mut gat, ta, ga, tb, gb));
+                found = Some(illinois(|t| (gat(t), ()), (ta, ga, ()), (tb, gb, ()), &EVENT_ROOT).0);
                 break;
             }
             ta = tb;
@@ -146,47 +155,6 @@ pub(crate) fn detect(
         }
     }
     best
-}
-
-/// Illinois (modified regula falsi) on `[a, b]` with `fa < 0 <= fb`; returns a point on the
-/// `f >= 0` side within [`ROOT_TOL_S`] of the root.
-fn illinois(
-    f: &mut impl FnMut(f64) -> f64,
-    mut a: f64,
-    mut fa: f64,
-    mut b: f64,
-    mut fb: f64,
-) -> f64 {
-    let mut last = 0i8;
-    for _ in 0..200 {
-        if b - a <= ROOT_TOL_S {
-            break;
-        }
-        let mut c = (a * fb - b * fa) / (fb - fa);
-        if !(c > a && c < b) {
-            c = 0.5 * (a + b);
-        }
-        let fc = f(c);
-        if fc >= 0.0 {
-            b = c;
-            fb = fc;
-            if last == 1 {
-                fa *= 0.5;
-            }
-            last = 1;
-            if fc == 0.0 {
-                break;
-            }
-        } else {
-            a = c;
-            fa = fc;
-            if last == -1 {
-                fb *= 0.5;
-            }
-            last = -1;
-        }
-    }
-    b
 }
 
 /// Applies the switching rule of `tr` at `t` to state `s` (MODEL.md 3.2): records events,

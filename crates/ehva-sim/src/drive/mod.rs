@@ -45,6 +45,7 @@
 pub mod double;
 mod events;
 mod model;
+mod servo;
 #[cfg(test)]
 mod tests;
 

@@ -1,20 +1,21 @@
-//! The drive's right-hand side per mode (MODEL.md 1.1-1.3, 2, 3.1, 3.2 and the dynamic effects
-//! of 4.1), its state layout, initial state and the forces the switching rules test.
+//! The drive's right-hand side per mode (MODEL.md 2, 3.1, 3.2 and the dynamic effects of 4.1,
+//! with the servovalve stage of 1.1-1.3 from `servo.rs`), its state layout, initial state and
+//! the forces the switching rules test.
 //!
 //! Every effect is resolved once, in [`Drive::new`], to `Option<...>`: `None` when the effect is
 //! off *or at its null*, and then the code takes exactly the baseline path (no extra state, no
 //! extra arithmetic), so a null effect reproduces the baseline bit for bit.
 
 use super::double::Double;
+use super::servo::ServoStage;
 use super::{LiftRun, Mode, SimOptions};
 use crate::edges::EdgeLaw;
-use crate::effects::{Effect, EffectSet};
+use crate::effects::{Effect, EffectSet, Target};
 use crate::integrate::{System, Vector, NMAX};
 use crate::params::{finite, need, non_negative, positive, Params};
-use crate::servovalve::{self, k_ff};
+use crate::servovalve;
 use crate::{Input, ServovalveModel, SimError};
 use std::cell::Cell;
-use std::f64::consts::PI;
 
 /// Atmospheric pressure of the air-entrainment law [Pa] (MODEL.md 4.1).
 pub(crate) const P_ATM: f64 = 101_325.0;
@@ -183,117 +184,50 @@ pub(crate) fn corners(t: &[f64], v: &[f64]) -> Corners {
     out
 }
 
-/// All parameters of one run, resolved for the right-hand side.
-#[derive(Debug)]
-pub(crate) struct Drive<'a> {
-    pub lay: Layout,
-    pub model: ServovalveModel,
-    pub input: Series<'a>,
-    pub voltage: bool,
-    pub pcyl: Option<Series<'a>>,
-    // 1.1 coil
-    r: f64,
-    inv_l: f64,
-    // 1.2 reduced spool
-    k_x: f64,
-    i_0: f64,
-    pub x_max: f64,
-    w2: f64,
-    two_zw: f64,
-    // 1.3 two-stage
-    inv_j: f64,
-    c_phi: f64,
-    k_a: f64,
-    k_i: f64,
-    ksls: f64,
-    inv_ms: f64,
-    c_s: f64,
-    f_ts: f64,
-    k_s: f64,
-    k_ff: f64,
-    g_arm: f64,
-    // 2 edges
-    pub law: EdgeLaw,
-    pub k_qs: f64,
-    pub k_qt: f64,
-    pub x0s: f64,
-    pub x0t: f64,
-    pub p_s: f64,
-    pub p_t: f64,
-    // 3.1 chamber
-    pub v0: f64,
-    pub e: f64,
-    pub k_v: f64,
-    pub p_min: f64,
-    pub a: f64,
-    // 3.2 mechanics
-    pub y_pmax: f64,
-    pub m: f64,
-    inv_m: f64,
-    pub m_v: f64,
-    inv_mv: f64,
-    m_g: f64,
-    m_v_g: f64,
-    pub k: f64,
-    pub f0: f64,
-    c: f64,
-    f_t: f64,
-    c_v: f64,
-    f_tv: f64,
-    a_z: f64,
-    v_e: f64,
-    pub v_rest: f64,
-    // 4.1 effects (None = off or at null)
+/// Refuses the effects and servovalve models a lift trace does not define.
+fn check_applicable(effects: EffectSet, model: ServovalveModel) -> Result<(), SimError> {
+    for e in effects.iter() {
+        if !e.acts_on(Target::Drive) {
+            return Err(SimError::EffectNotApplicable {
+                effect: e.name().to_string(),
+                what: "lift traces (dynamic drive simulation, MODEL.md 4.1)".to_string(),
+            });
+        }
+    }
+    if model == ServovalveModel::FlapperNozzle {
+        return Err(SimError::InvalidInput(
+            "the flapper-nozzle servovalve (MODEL.md 1.4) runs the dynamic servovalve tests, \
+             not a valve drive"
+                .to_string(),
+        ));
+    }
+    if model == ServovalveModel::TwoStage && effects.has(Effect::SpoolFlowForce) {
+        return Err(SimError::EffectNotApplicable {
+            effect: Effect::SpoolFlowForce.name().to_string(),
+            what: "the two-stage servovalve (its flow-force stiffness k_ff dp_v is intrinsic, MODEL.md 1.3)"
+                .to_string(),
+        });
+    }
+    Ok(())
+}
+
+/// The dynamic effects of MODEL.md 4.1, resolved once per run: `None` when the effect is off
+/// or at its null.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Extensions {
     supply: Option<(f64, f64)>,   // (1/R_s, 1/C_s)
-    pub air: Option<f64>,         // a
-    pub seat: Option<(f64, f64)>, // (k_st, c_st)
+    air: Option<f64>,             // a
+    seat: Option<(f64, f64)>,     // (k_st, c_st)
     stribeck: Option<(f64, f64)>, // (F_s, v_s)
     inv_tau_m: Option<f64>,
     line: Option<(f64, f64)>, // (1/R_l, E/V_l)
     kappa: Option<f64>,
     surge: Option<(f64, f64, f64)>, // (2k, 1/m_sp, c_sp)
-    /// Closed rest position the lift sensor is zeroed at (0 for a rigid seat).
-    pub y_rest: f64,
-    pa0: f64,
-    pub(super) scales: Vector,
-    /// Double-acting drive (MODEL.md 3.4): chamber B and its edges; `None` = single-acting.
-    pub dbl: Option<Double>,
 }
 
-impl<'a> Drive<'a> {
-    pub fn new(
-        p: &Params,
-        effects: EffectSet,
-        run: &LiftRun<'a>,
-        opts: &SimOptions,
-    ) -> Result<Self, SimError> {
-        for e in effects.iter() {
-            if !e.domain().dynamic() {
-                return Err(SimError::EffectNotApplicable {
-                    effect: e.name().to_string(),
-                    what: "lift traces (dynamic drive simulation, MODEL.md 4.1)".to_string(),
-                });
-            }
-        }
-        let model = opts.servovalve;
-        if model == ServovalveModel::FlapperNozzle {
-            return Err(SimError::InvalidInput(
-                "the flapper-nozzle servovalve (MODEL.md 1.4) runs the dynamic servovalve tests, \
-                 not a valve drive"
-                    .to_string(),
-            ));
-        }
-        if model == ServovalveModel::TwoStage && effects.has(Effect::SpoolFlowForce) {
-            return Err(SimError::EffectNotApplicable {
-                effect: Effect::SpoolFlowForce.name().to_string(),
-                what: "the two-stage servovalve (its flow-force stiffness k_ff dp_v is intrinsic, MODEL.md 1.3)"
-                    .to_string(),
-            });
-        }
-        let voltage = matches!(run.input, Input::Voltage(_));
+impl Extensions {
+    fn resolve(p: &Params, effects: EffectSet) -> Result<Self, SimError> {
         let on = |e: Effect| effects.has(e);
-
-        // Effects resolved to None at their nulls (MODEL.md 4.1 table).
         let supply = if on(Effect::SupplyDynamics) && non_negative("R_s", p.R_s)? > 0.0 {
             Some((1.0 / p.R_s, 1.0 / positive("C_s", p.C_s)?))
         } else {
@@ -340,8 +274,22 @@ impl<'a> Drive<'a> {
         } else {
             None
         };
+        Ok(Extensions {
+            supply,
+            air,
+            seat,
+            stribeck,
+            inv_tau_m,
+            line,
+            kappa,
+            surge,
+        })
+    }
+}
 
-        // Layout: core states, then extensions.
+impl Layout {
+    /// Core states, then the extension states of the active effects.
+    fn new(voltage: bool, model: ServovalveModel, ext: &Extensions) -> Self {
         let mut n = 0;
         let mut next = || {
             n += 1;
@@ -358,16 +306,16 @@ impl<'a> Drive<'a> {
         let pa = next();
         let y = next();
         let v = next();
-        let psv = supply.map(|_| next());
-        let pv = line.map(|_| next());
-        let ym = inv_tau_m.map(|_| next());
-        let (ysp, vsp) = if surge.is_some() {
+        let psv = ext.supply.map(|_| next());
+        let pv = ext.line.map(|_| next());
+        let ym = ext.inv_tau_m.map(|_| next());
+        let (ysp, vsp) = if ext.surge.is_some() {
             (Some(next()), Some(next()))
         } else {
             (None, None)
         };
         debug_assert!(n <= NMAX);
-        let lay = Layout {
+        Layout {
             i,
             phi,
             phid,
@@ -383,32 +331,51 @@ impl<'a> Drive<'a> {
             vsp,
             pb: None,
             n,
-        };
+        }
+    }
 
-        // Physical magnitudes: Jacobian increments and (times rtol) absolute tolerances.
+    /// Physical magnitudes of the states: Jacobian increments and (times rtol) absolute
+    /// tolerances.
+    fn scales(&self) -> Vector {
         let mut scales = [1.0; NMAX];
-        if let Some(k) = i {
+        if let Some(k) = self.i {
             scales[k] = 1e-2; // A
         }
-        if let (Some(a), Some(b)) = (phi, phid) {
+        if let (Some(a), Some(b)) = (self.phi, self.phid) {
             scales[a] = 1e-3; // rad
             scales[b] = 1.0; // rad/s
         }
-        scales[x] = 1e-4; // m
-        scales[xd] = 0.1; // m/s
-        scales[pa] = 1e6; // Pa
-        scales[y] = 1e-3; // m
-        scales[v] = 1.0; // m/s
-        for k in [psv, pv].into_iter().flatten() {
+        scales[self.x] = 1e-4; // m
+        scales[self.xd] = 0.1; // m/s
+        scales[self.pa] = 1e6; // Pa
+        scales[self.y] = 1e-3; // m
+        scales[self.v] = 1.0; // m/s
+        for k in [self.psv, self.pv].into_iter().flatten() {
             scales[k] = 1e6;
         }
-        for k in [ym, ysp].into_iter().flatten() {
+        for k in [self.ym, self.ysp].into_iter().flatten() {
             scales[k] = 1e-3;
         }
-        if let Some(k) = vsp {
+        if let Some(k) = self.vsp {
             scales[k] = 1.0;
         }
+        scales
+    }
+}
 
+/// The moving body of MODEL.md 3.2: masses, gravity, spring, and the closed rest position.
+struct Body {
+    m_v: f64,
+    m: f64,
+    g: f64,
+    k: f64,
+    f0: f64,
+    a_z: f64,
+    y_rest: f64,
+}
+
+impl Body {
+    fn new(p: &Params, run: &LiftRun, seat: Option<(f64, f64)>) -> Result<Self, SimError> {
         let m_v = positive("m_v", p.m_v)?;
         let m = non_negative("m_p", p.m_p)? + m_v;
         let g = finite("g", p.g)?;
@@ -422,80 +389,96 @@ impl<'a> Drive<'a> {
             Some((k_st, _)) => ((m * g - f0) / (k + k_st)).min(0.0),
             None => 0.0,
         };
+        Ok(Body {
+            m_v,
+            m,
+            g,
+            k,
+            f0,
+            a_z,
+            y_rest,
+        })
+    }
+}
 
-        // Two-stage constants exactly as servovalve::steady_spool forms them.
-        let a_s = PI * p.d_s * p.d_s / 4.0;
-        let k_a = p.k_s * p.l_s * p.l_s + p.chi * (PI * p.d_d * p.d_d / 4.0) * p.l_h * p.k_phi;
-        let g_arm = p.k_phi * a_s - p.k_s * p.l_s;
-        let (inv_j, inv_ms) = if model == ServovalveModel::TwoStage {
-            for (sym, v) in [
-                ("c_phi", p.c_phi),
-                ("k_s", p.k_s),
-                ("l_s", p.l_s),
-                ("chi", p.chi),
-            ] {
-                non_negative(sym, v)?;
-            }
-            for (sym, v) in [
-                ("d_d", p.d_d),
-                ("l_h", p.l_h),
-                ("k_phi", p.k_phi),
-                ("k_i", p.k_i),
-            ] {
-                finite(sym, v)?;
-            }
-            for (sym, v) in [("c_s", p.c_s), ("F_ts", p.F_ts)] {
-                non_negative(sym, v)?;
-            }
-            positive("xi", p.xi)?;
-            positive("d_s", p.d_s)?;
-            (1.0 / positive("J", p.J)?, 1.0 / positive("m_s", p.m_s)?)
-        } else {
-            (0.0, 0.0)
-        };
-        let inv_l = if voltage {
-            1.0 / positive("L", p.L)?
-        } else {
-            0.0
-        };
-        if voltage || model == ServovalveModel::TwoStage {
-            positive("R", p.R)?;
-        }
-        if model == ServovalveModel::Reduced {
-            positive("w_v", p.w_v)?;
-            non_negative("z_v", p.z_v)?;
-        }
+/// All parameters of one run, resolved for the right-hand side.
+#[derive(Debug)]
+pub(crate) struct Drive<'a> {
+    pub lay: Layout,
+    pub model: ServovalveModel,
+    pub input: Series<'a>,
+    pub voltage: bool,
+    pub pcyl: Option<Series<'a>>,
+    /// 1.1-1.3: coil and servovalve spool.
+    pub sv: ServoStage,
+    // 2 edges
+    pub law: EdgeLaw,
+    pub k_qs: f64,
+    pub k_qt: f64,
+    pub x0s: f64,
+    pub x0t: f64,
+    pub p_s: f64,
+    pub p_t: f64,
+    // 3.1 chamber
+    pub v0: f64,
+    pub e: f64,
+    pub k_v: f64,
+    pub p_min: f64,
+    pub a: f64,
+    // 3.2 mechanics
+    pub y_pmax: f64,
+    pub m: f64,
+    inv_m: f64,
+    pub m_v: f64,
+    inv_mv: f64,
+    m_g: f64,
+    m_v_g: f64,
+    pub k: f64,
+    pub f0: f64,
+    c: f64,
+    f_t: f64,
+    c_v: f64,
+    f_tv: f64,
+    a_z: f64,
+    v_e: f64,
+    pub v_rest: f64,
+    /// 4.1 effects (None = off or at null).
+    ext: Extensions,
+    /// Closed rest position the lift sensor is zeroed at (0 for a rigid seat).
+    pub y_rest: f64,
+    pa0: f64,
+    pub(super) scales: Vector,
+    /// Double-acting drive (MODEL.md 3.4): chamber B and its edges; `None` = single-acting.
+    pub dbl: Option<Double>,
+}
 
+impl<'a> Drive<'a> {
+    /// The drive of one run: the effects that apply, resolved at their nulls; the state
+    /// layout; then the parts (mechanics, servovalve stage, edges, chamber), each validated,
+    /// in the order their parameter errors are reported.
+    pub fn new(
+        p: &Params,
+        effects: EffectSet,
+        run: &LiftRun<'a>,
+        opts: &SimOptions,
+    ) -> Result<Self, SimError> {
+        let model = opts.servovalve;
+        check_applicable(effects, model)?;
+        let voltage = matches!(run.input, Input::Voltage(_));
+        let ext = Extensions::resolve(p, effects)?;
+        let lay = Layout::new(voltage, model, &ext);
+        let body = Body::new(p, run, ext.seat)?;
+        let sv = ServoStage::new(p, model, voltage, ext.kappa)?;
         let samples: &'a [f64] = match run.input {
             Input::Voltage(v) | Input::Current(v) => v,
         };
-        let input = Series::new(run.t_s, samples);
-        let pcyl = run.pcyl_pa.map(|pc| Series::new(run.t_s, pc));
-
         Ok(Drive {
             lay,
             model,
-            input,
+            input: Series::new(run.t_s, samples),
             voltage,
-            pcyl,
-            r: p.R,
-            inv_l,
-            k_x: finite("k_x", p.k_x)?,
-            i_0: finite("i_0", p.i_0)?,
-            x_max: positive("x_max", p.x_max)?,
-            w2: p.w_v * p.w_v,
-            two_zw: 2.0 * p.z_v * p.w_v,
-            inv_j,
-            c_phi: p.c_phi,
-            k_a,
-            k_i: p.k_i,
-            ksls: p.k_s * p.l_s,
-            inv_ms,
-            c_s: p.c_s,
-            f_ts: p.F_ts,
-            k_s: p.k_s,
-            k_ff: k_ff(p),
-            g_arm,
+            pcyl: run.pcyl_pa.map(|pc| Series::new(run.t_s, pc)),
+            sv,
             law: EdgeLaw::new(p, effects),
             k_qs: finite("K_QS", p.K_QS)?,
             k_qt: finite("K_QT", p.K_QT)?,
@@ -509,32 +492,25 @@ impl<'a> Drive<'a> {
             p_min: finite("p_min", p.p_min)?,
             a: positive("A", p.A)?,
             y_pmax: positive("y_pmax", p.y_pmax)?,
-            m,
-            inv_m: 1.0 / m,
-            m_v,
-            inv_mv: 1.0 / m_v,
-            m_g: m * g,
-            m_v_g: m_v * g,
-            k,
-            f0,
+            m: body.m,
+            inv_m: 1.0 / body.m,
+            m_v: body.m_v,
+            inv_mv: 1.0 / body.m_v,
+            m_g: body.m * body.g,
+            m_v_g: body.m_v * body.g,
+            k: body.k,
+            f0: body.f0,
             c: non_negative("C", p.C)?,
             f_t: non_negative("F_t", p.F_t)?,
             c_v: non_negative("C_v", p.C_v)?,
             f_tv: non_negative("F_tv", p.F_tv)?,
-            a_z,
+            a_z: body.a_z,
             v_e: positive("v_e", p.v_e)?,
             v_rest: non_negative("v_rest", p.v_rest)?,
-            supply,
-            air,
-            seat,
-            stribeck,
-            inv_tau_m,
-            line,
-            kappa,
-            surge,
-            y_rest,
+            ext,
+            y_rest: body.y_rest,
             pa0: run.pa0_pa,
-            scales,
+            scales: lay.scales(),
             dbl: None,
         })
     }
@@ -545,7 +521,7 @@ impl<'a> Drive<'a> {
 
     /// Whether the seat is rigid (the `seated` mode exists).
     pub fn rigid_seat(&self) -> bool {
-        self.seat.is_none()
+        self.ext.seat.is_none()
     }
 
     #[inline]
@@ -564,7 +540,7 @@ impl<'a> Drive<'a> {
     /// Spool opening the edges see (MODEL.md 1.2: travel saturates).
     #[inline]
     pub fn x_e(&self, s: &Vector) -> f64 {
-        s[self.lay.x].clamp(-self.x_max, self.x_max)
+        s[self.lay.x].clamp(-self.sv.x_max, self.sv.x_max)
     }
 
     /// Valve-port pressures `(p_Sv, p_V)`: supply at the valve and port A side of the edges.
@@ -611,7 +587,7 @@ impl<'a> Drive<'a> {
     /// seat.
     #[inline]
     pub fn contact_force(&self, y: f64, v: f64) -> Option<f64> {
-        self.seat.map(|(k_st, c_st)| -k_st * y - c_st * v)
+        self.ext.seat.map(|(k_st, c_st)| -k_st * y - c_st * v)
     }
 
     /// The contact sub-regime a state at rest or entering `together` is in.
@@ -632,7 +608,7 @@ impl<'a> Drive<'a> {
     /// Spring force on the valve, `F_0 + k y`, or with spring_surge `F_0 + 2k (y - y_sp)`.
     #[inline]
     fn spring(&self, y: f64, s: &Vector) -> f64 {
-        match (self.surge, self.lay.ysp) {
+        match (self.ext.surge, self.lay.ysp) {
             (Some((two_k, _, _)), Some(k)) => self.f0 + two_k * (y - s[k]),
             _ => self.f0 + self.k * y,
         }
@@ -653,7 +629,7 @@ impl<'a> Drive<'a> {
     /// Effective bulk modulus (4.1 air_entrainment) or `E`.
     #[inline]
     pub fn e_eff(&self, p: f64) -> f64 {
-        match self.air {
+        match self.ext.air {
             None => self.e,
             Some(a) => {
                 let pabs = P_ATM + p;
@@ -675,52 +651,32 @@ impl<'a> Drive<'a> {
         rate
     }
 
-    /// `ds = f(s)` in `mode` with the input value `u` (V or A) and cylinder pressure `pcyl`.
+    /// `ds = f(s)` in `mode` with the input value `u` (V or A) and cylinder pressure `pcyl`:
+    /// servovalve stage, edge flows and lines, valve and piston, chambers, extension states.
     pub fn rhs_with(&self, r: Regime, u: f64, pcyl: f64, s: &Vector, ds: &mut Vector) {
-        let lay = &self.lay;
-        // 1.1 coil: L di/dt = U - R i (skipped for a current input)
-        let i = match lay.i {
-            Some(k) => {
-                ds[k] = (u - self.r * s[k]) * self.inv_l;
-                s[k]
-            }
-            None => u,
-        };
-        let p_a = s[lay.pa];
         let (p_sv, p_v) = self.port_pressures(s);
-        let x = s[lay.x];
-        let xd = s[lay.xd];
-        let x_e = x.clamp(-self.x_max, self.x_max);
-        ds[lay.x] = xd;
-        match (lay.phi, lay.phid) {
-            (Some(kp), Some(kd)) => {
-                // 1.3 armature (lever-corrected feedback torque k_s l_s x) and spool
-                let phi = s[kp];
-                let phid = s[kd];
-                ds[kp] = phid;
-                ds[kd] = (self.k_i * (i - self.i_0)
-                    - self.ksls * x
-                    - self.c_phi * phid
-                    - self.k_a * phi)
-                    * self.inv_j;
-                let dp = self.active_drop(x_e, p_sv, p_v, s);
-                ds[lay.xd] = (self.g_arm * phi
-                    - self.c_s * xd
-                    - self.f_ts * (xd / self.v_e).tanh()
-                    - (self.k_s + self.k_ff * dp) * x)
-                    * self.inv_ms;
-            }
-            _ => {
-                // 1.2 reduced spool; 4.1 spool_flow_force divides the target
-                let mut target = self.k_x * (i - self.i_0);
-                if let Some(kappa) = self.kappa {
-                    target /= 1.0 + kappa * self.active_drop(x_e, p_sv, p_v, s);
-                }
-                ds[lay.xd] = self.w2 * (target - x) - self.two_zw * xd;
-            }
-        }
+        let x_e = self.x_e(s);
+        self.sv
+            .rates(&self.lay, u, s, ds, || self.active_drop(x_e, p_sv, p_v, s));
+        let (q_in, q_b) = self.flow_rates(x_e, p_sv, p_v, s, ds);
+        self.body_rates(r, pcyl, s, ds);
+        self.chamber_rates(r, q_in, q_b, s, ds);
+        self.extension_rates(s, ds);
+    }
 
-        // 2 / 3.1 edge flows at the valve-port pressures
+    /// 2 / 3.1 edge flows at the valve-port pressures, with the rates of the supply and line
+    /// states (4.1). Returns the flow into chamber A and, double-acting, `(Q_PB, Q_BT)`.
+    #[inline]
+    fn flow_rates(
+        &self,
+        x_e: f64,
+        p_sv: f64,
+        p_v: f64,
+        s: &Vector,
+        ds: &mut Vector,
+    ) -> (f64, Option<(f64, f64)>) {
+        let lay = &self.lay;
+        let p_a = s[lay.pa];
         let q_s = self.law.flow(self.k_qs, x_e - self.x0s, p_sv, p_v);
         let q_t = self.law.flow(self.k_qt, -x_e - self.x0t, p_v, self.p_t);
         // 3.4 edges PB and BT of the double-acting drive
@@ -730,7 +686,7 @@ impl<'a> Drive<'a> {
             .zip(lay.pb)
             .map(|(d, k)| d.flows(self, x_e, p_sv, s[k]));
         // 4.1 supply_dynamics: C_s dp_Sv/dt = (p_S - p_Sv)/R_s - Q_S (3.4: Q_S = Q_PA + Q_PB)
-        if let (Some((inv_rs, inv_cs)), Some(k)) = (self.supply, lay.psv) {
+        if let (Some((inv_rs, inv_cs)), Some(k)) = (self.ext.supply, lay.psv) {
             let q_sup = match q_b {
                 Some((q_pb, _)) => q_s + q_pb,
                 None => q_s,
@@ -738,7 +694,7 @@ impl<'a> Drive<'a> {
             ds[k] = ((self.p_s - p_sv) * inv_rs - q_sup) * inv_cs;
         }
         // 4.1 line_dynamics: V_l/E dp_V/dt = Q_S - Q_T - q_l; the chamber receives q_l
-        let q_in = match (self.line, lay.pv) {
+        let q_in = match (self.ext.line, lay.pv) {
             (Some((inv_rl, e_vl)), Some(k)) => {
                 let q_l = (p_v - p_a) * inv_rl;
                 ds[k] = self.floor(p_v, e_vl * (q_s - q_t - q_l));
@@ -746,8 +702,14 @@ impl<'a> Drive<'a> {
             }
             _ => q_s - q_t,
         };
+        (q_in, q_b)
+    }
 
-        // 3.2 valve and piston
+    /// 3.2 valve and piston in mode `r`.
+    #[inline]
+    fn body_rates(&self, r: Regime, pcyl: f64, s: &Vector, ds: &mut Vector) {
+        let lay = &self.lay;
+        let p_a = s[lay.pa];
         let y = s[lay.y];
         let v = s[lay.v];
         let f_g = self.a_z * pcyl;
@@ -758,7 +720,7 @@ impl<'a> Drive<'a> {
             }
             Mode::Together => {
                 let th = (v / self.v_e).tanh();
-                let fric = match self.stribeck {
+                let fric = match self.ext.stribeck {
                     None => self.f_t * th,
                     Some((f_s, v_s)) => {
                         let r = v / v_s;
@@ -771,7 +733,7 @@ impl<'a> Drive<'a> {
                     force -= d.a_b * s[k]; // 3.4: annulus pressure
                 }
                 if r.contact == Contact::Pressed {
-                    if let Some((k_st, c_st)) = self.seat {
+                    if let Some((k_st, c_st)) = self.ext.seat {
                         // 4.1 seat_compliance: one-sided spring-damper below y = 0
                         force += -k_st * y - c_st * v;
                     }
@@ -786,25 +748,46 @@ impl<'a> Drive<'a> {
                 ds[lay.v] = force * self.inv_mv;
             }
         }
+    }
 
-        // 3.1 chamber: (V0 + A y_p)/E dp_A/dt = Q_in - A y_p' - k_v p_A, held >= p_min
-        let (y_p, v_p) = self.piston(r, y, v);
+    /// 3.1 chamber A (and 3.4 chamber B) receiving `q_in` (and `q_b`).
+    #[inline]
+    fn chamber_rates(
+        &self,
+        r: Regime,
+        q_in: f64,
+        q_b: Option<(f64, f64)>,
+        s: &Vector,
+        ds: &mut Vector,
+    ) {
+        let lay = &self.lay;
+        let p_a = s[lay.pa];
+        // 3.1: (V0 + A y_p)/E dp_A/dt = Q_in - A y_p' - k_v p_A, held >= p_min
+        let (y_p, v_p) = self.piston(r, s[lay.y], s[lay.v]);
         let vol = self.v0 + self.a * y_p;
         let rate = self.e_eff(p_a) / vol * (q_in - self.a * v_p - self.k_v * p_a);
         ds[lay.pa] = self.floor(p_a, rate);
         if let (Some(d), Some(k), Some(q)) = (&self.dbl, lay.pb, q_b) {
             ds[k] = d.chamber_rate(self, q, y_p, v_p, s[k]);
         }
+    }
 
+    /// The extension states of 4.1 `spring_surge` and `sensor_lag`.
+    #[inline]
+    fn extension_rates(&self, s: &Vector, ds: &mut Vector) {
+        let lay = &self.lay;
+        let y = s[lay.y];
         // 4.1 spring_surge: m_sp y_sp'' = 2k (y - y_sp) - 2k y_sp - c_sp y_sp'
-        if let (Some((two_k, inv_msp, c_sp)), Some(ky), Some(kv)) = (self.surge, lay.ysp, lay.vsp) {
+        if let (Some((two_k, inv_msp, c_sp)), Some(ky), Some(kv)) =
+            (self.ext.surge, lay.ysp, lay.vsp)
+        {
             let ysp = s[ky];
             let vsp = s[kv];
             ds[ky] = vsp;
             ds[kv] = (two_k * (y - ysp) - two_k * ysp - c_sp * vsp) * inv_msp;
         }
         // 4.1 sensor_lag: tau_m y_m' = (y - y_rest) - y_m
-        if let (Some(inv_tau), Some(k)) = (self.inv_tau_m, lay.ym) {
+        if let (Some(inv_tau), Some(k)) = (self.ext.inv_tau_m, lay.ym) {
             ds[k] = ((y - self.y_rest) - s[k]) * inv_tau;
         }
     }
@@ -825,11 +808,13 @@ impl<'a> Drive<'a> {
             s[k] = i0;
         }
         let p_a = self.pa0;
-        let di = i0 - self.i_0;
+        let di = i0 - self.sv.i_0;
         // Drop across the edge the steady spool opens (the sign of x is that of its gain * di).
         let gain = match self.model {
-            ServovalveModel::Reduced => self.k_x,
-            ServovalveModel::TwoStage | ServovalveModel::FlapperNozzle => self.g_arm * self.k_i,
+            ServovalveModel::Reduced => self.sv.k_x,
+            ServovalveModel::TwoStage | ServovalveModel::FlapperNozzle => {
+                self.sv.g_arm * self.sv.k_i
+            }
         };
         let dp = if gain * di >= 0.0 {
             self.p_s - p_a
@@ -839,14 +824,14 @@ impl<'a> Drive<'a> {
                 None => p_a - self.p_t,
             }
         };
-        let x = servovalve::steady_spool(p, self.model, i0, dp, self.kappa.unwrap_or(0.0));
+        let x = servovalve::steady_spool(p, self.model, i0, dp, self.sv.kappa.unwrap_or(0.0));
         s[lay.x] = x;
         if let Some(kp) = lay.phi {
             // armature balance K_a phi = k_i (i - i_0) - k_s l_s x
-            s[kp] = (self.k_i * di - self.ksls * x) / self.k_a;
+            s[kp] = (self.sv.k_i * di - self.sv.ksls * x) / self.sv.k_a;
         }
         s[lay.pa] = p_a;
-        let y0 = match self.seat {
+        let y0 = match self.ext.seat {
             Some((k_st, _)) => {
                 let f = self.a * p_a + self.m_g - self.f0 - self.a_z * self.pcyl_at(t0);
                 (f / (self.k + k_st)).min(0.0)

@@ -1,7 +1,7 @@
 use super::model::{Contact, Drive, InMode, Regime};
 use super::*;
 use crate::edges::EdgeLaw;
-use crate::effects::Effect;
+use crate::effects::{Effect, Target};
 use crate::metrics::{self, LiftMetrics};
 
 /// A bench-lift-like run: 60 ms at 50 kHz, u 0 -> 10 V at 2 ms -> `u_close` at 14 ms
@@ -238,7 +238,7 @@ fn with_all_effects() -> (Params, EffectSet) {
         p,
         Effect::ALL
             .into_iter()
-            .filter(|e| e.domain().dynamic())
+            .filter(|e| e.acts_on(Target::Drive))
             .collect(),
     )
 }
@@ -275,7 +275,7 @@ fn every_effect_at_its_null_reproduces_the_baseline_bitwise() {
     let p = Params::default();
     let dynamic: Vec<Effect> = Effect::ALL
         .into_iter()
-        .filter(|e| e.domain().dynamic())
+        .filter(|e| e.acts_on(Target::Drive))
         .collect();
     assert_eq!(dynamic.len(), 10);
     for u_close in [MODE_A, MODE_B] {
@@ -308,7 +308,10 @@ fn every_effect_at_its_null_reproduces_the_baseline_bitwise() {
 fn static_only_effects_are_refused() {
     let p = Params::default();
     let (t, u) = bench_input(MODE_A);
-    for e in Effect::ALL.into_iter().filter(|e| !e.domain().dynamic()) {
+    for e in Effect::ALL
+        .into_iter()
+        .filter(|e| !e.acts_on(Target::Drive))
+    {
         let r = simulate_lift(
             &p,
             EffectSet::NONE.with(e),

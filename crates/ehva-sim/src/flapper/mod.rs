@@ -32,10 +32,10 @@ mod tests;
 
 pub use spool::{simulate_spool, SpoolOutput};
 
-use crate::effects::{Effect, EffectSet};
+use crate::effects::{Effect, EffectSet, Target};
 use crate::integrate::{Rodas4, StepError, System, Tolerance, Vector, NMAX};
 use crate::params::{finite, non_negative, positive, Params};
-use crate::SimError;
+use crate::{ServovalveModel, SimError};
 use std::f64::consts::PI;
 
 /// Regularisation speed of the spool's Coulomb sign (MODEL.md 1.4: `v_e = 1e-4 m/s`).
@@ -103,14 +103,14 @@ fn ssqrt(d: f64) -> f64 {
     d.signum() * d.abs().sqrt()
 }
 
-/// Effects the dynamic servovalve models understand (MODEL.md 1.4.2).
+/// Refuses the effects that do not act on the spool of `model` (MODEL.md 1.4.2).
 pub(crate) fn check_effects(
     effects: EffectSet,
-    allowed: &[Effect],
+    model: ServovalveModel,
     what: &str,
 ) -> Result<(), SimError> {
     for e in effects.iter() {
-        if !allowed.contains(&e) {
+        if !e.acts_on(Target::Spool(model)) {
             return Err(SimError::EffectNotApplicable {
                 effect: e.name().to_string(),
                 what: what.to_string(),
@@ -248,11 +248,7 @@ impl Flapper {
     pub fn new(p: &Params, effects: EffectSet, p_s: f64, p_t: f64) -> Result<Self, SimError> {
         check_effects(
             effects,
-            &[
-                Effect::SpoolFriction,
-                Effect::Hysteresis,
-                Effect::FlapperNullBias,
-            ],
+            ServovalveModel::FlapperNozzle,
             "the flapper-nozzle servovalve (MODEL.md 1.4.2 lists spool_friction, hysteresis, \
              flapper_null_bias)",
         )?;

@@ -127,22 +127,18 @@ pub fn simulate_spool(
     opts: &ServoOptions,
 ) -> Result<SpoolOutput, SimError> {
     check_run(run)?;
-    let (allowed, what): (&[Effect], &str) = match model {
-        ServovalveModel::Reduced => (
-            &[Effect::Hysteresis],
-            "the reduced servovalve dynamics (MODEL.md 1.2 has no spool force balance)",
-        ),
-        ServovalveModel::TwoStage => (
-            &[Effect::Hysteresis, Effect::SpoolFriction],
-            "the two-stage servovalve dynamics (MODEL.md 1.3)",
-        ),
+    let what = match model {
+        ServovalveModel::Reduced => {
+            "the reduced servovalve dynamics (MODEL.md 1.2 has no spool force balance)"
+        }
+        ServovalveModel::TwoStage => "the two-stage servovalve dynamics (MODEL.md 1.3)",
         ServovalveModel::FlapperNozzle => {
             return Err(SimError::InvalidInput(
                 "the flapper-nozzle model is simulated by flapper::simulate_flapper".into(),
             ))
         }
     };
-    check_effects(effects, allowed, what)?;
+    check_effects(effects, model, what)?;
     let h = if effects.has(Effect::Hysteresis) {
         p.h
     } else {

@@ -8,12 +8,10 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{anyhow, Result};
 use rayon::prelude::*;
 
 use ehva_data::{Dataset, TestKind};
 use ehva_diagnosis::{diagnose, DiagnoseOptions, Diagnosis};
-use ehva_estimate::MultiStartOptions;
 use ehva_model::datafit::{self, DataFitError, DataFitOptions, DatasetFit, DatasetProblem};
 use ehva_model::runmodel::{self, Model, Prediction};
 use ehva_sim::metrics::LiftMetrics;
@@ -22,7 +20,8 @@ use ehva_sim::{Effect, EffectSet};
 use super::spec::{Stage, StageKind, Study, StudyError};
 use ehva_model::builder::{self, ModelSpec, ServovalveChoice};
 
-use crate::{commands, InputError};
+use crate::fit::{free_list, multistart};
+use crate::{chain_text, Error, Progress, Result};
 
 /// What the stages are run for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -109,27 +108,36 @@ impl Outcome {
     }
 }
 
-fn stage_err(study: &Study, st: &Stage, key: &str, message: impl Into<String>) -> anyhow::Error {
-    InputError(
-        StudyError {
-            file: study.file.display().to_string(),
-            key: format!("stage[{}].{key}", st.index),
-            message: message.into(),
-        }
-        .to_string(),
+fn stage_err(study: &Study, st: &Stage, key: &str, message: impl Into<String>) -> Error {
+    Error::Spec(StudyError {
+        file: study.file.display().to_string(),
+        key: format!("stage[{}].{key}", st.index),
+        message: message.into(),
+    })
+}
+
+/// `what` failed in stage `st` (a computation on valid input).
+fn stage_failed(
+    study: &Study,
+    st: &Stage,
+    what: &str,
+    e: impl std::error::Error + Send + Sync + 'static,
+) -> Error {
+    Error::failed(
+        format!("{}: stage `{}`: {what}", study.file.display(), st.id),
+        e,
     )
-    .into()
 }
 
 /// Loads a stage's dataset, naming the study file and key on failure.
 pub fn load_dataset(study: &Study, st: &Stage) -> Result<Dataset> {
-    match commands::load_dataset(&st.dataset) {
+    match builder::load_dataset(&st.dataset) {
         Ok((ds, _)) => Ok(ds),
         Err(e) => Err(stage_err(
             study,
             st,
             "dataset",
-            format!("`{}`: {}", st.dataset_key, crate::error_text(&e)),
+            format!("`{}`: {}", st.dataset_key, chain_text(&e)),
         )),
     }
 }
@@ -176,14 +184,8 @@ fn stage_model(
             .rtol
             .unwrap_or(ehva_sim::drive::SimOptions::default().rtol),
     };
-    let (mut model, _) = builder::build(&spec, ds).map_err(|e| {
-        stage_err(
-            study,
-            st,
-            "effects",
-            crate::error_text(&anyhow::Error::from(e)),
-        )
-    })?;
+    let (mut model, _) =
+        builder::build(&spec, ds).map_err(|e| stage_err(study, st, "effects", chain_text(&e)))?;
     for (k, v) in &st.params {
         model
             .params
@@ -196,7 +198,7 @@ fn stage_model(
         let (_, o) = done
             .iter()
             .find(|(id, _)| id == src)
-            .ok_or_else(|| anyhow!("stage `{src}` has not run"))?;
+            .ok_or_else(|| Error::Unfinished(format!("stage `{src}` has not run")))?;
         for (k, v) in o.passed_params() {
             fixed.insert(k.clone(), v);
             from.insert(k, format!("stage {src}"));
@@ -215,15 +217,11 @@ fn stage_model(
     Ok((model, fixed, from))
 }
 
-fn fit_error(study: &Study, st: &Stage, e: DataFitError) -> anyhow::Error {
+fn fit_error(study: &Study, st: &Stage, e: DataFitError) -> Error {
     if e.is_bad_input() {
         stage_err(study, st, "free", e.to_string())
     } else {
-        anyhow::Error::new(e).context(format!(
-            "{}: stage `{}`: fit failed",
-            study.file.display(),
-            st.id
-        ))
+        stage_failed(study, st, "fit failed", e)
     }
 }
 
@@ -233,7 +231,7 @@ fn run_fit(
     raw: &Dataset,
     done: &[(String, Outcome)],
     mode: Mode,
-    quiet: bool,
+    progress: &dyn Progress,
 ) -> Result<FitOutcome> {
     let (ds, thinned) = thin(raw, st.max_rows);
     let (model, fixed, fixed_from) = stage_model(study, st, &ds, done)?;
@@ -263,42 +261,41 @@ fn run_fit(
             ));
         }
     }
-    let mut free = datafit::free_symbols(&ds, st.free.as_deref(), model.effects, &fixed_set)
-        .map_err(|e| stage_err(study, st, "free", e.to_string()))?;
-    for s in &st.per_run {
-        if !free.contains(s) {
-            free.push(s.clone());
-        }
-    }
+    let free = free_list(
+        &ds,
+        st.free.as_deref(),
+        &st.per_run,
+        model.effects,
+        &fixed_set,
+    )
+    .map_err(|e| stage_err(study, st, "free", e.to_string()))?;
     let set = datafit::param_set(&model, &ds, &free, &st.per_run, &training, &st.bounds)
         .map_err(|e| stage_err(study, st, "free", e.to_string()))?;
     let (mut opts, mut model) = DataFitOptions::for_dataset(&ds, &model);
     if let Some(r) = st.rtol {
         model.sim.rtol = r;
     }
-    opts.fit.multistart = (st.starts > 0).then_some(MultiStartOptions {
-        n_starts: st.starts,
-        seed: st.seed,
-        ..MultiStartOptions::default()
-    });
+    opts.fit.multistart = multistart(st.starts, st.seed);
     opts.fit.profile.enabled = mode == Mode::Run && st.profiles;
     if let Some(m) = st.max_iterations {
         opts.fit.lm.max_iterations = m;
     }
     opts.reweight = st.reweight;
     opts.sigma = st.sigma.clone();
-    let bars = crate::progress::PhaseBars::new(&format!("{} {}", study.name, st.id), quiet);
-    let result = datafit::fit_dataset(&model, &ds, &set, &training, &opts, &|p| bars.update(p));
-    bars.finish();
+    let label = format!("{} {}", study.name, st.id);
+    let result = datafit::fit_dataset(&model, &ds, &set, &training, &opts, &|p| {
+        progress.fit(&label, p)
+    });
+    progress.fit_done(&label);
     let fit = result.map_err(|e| fit_error(study, st, e))?;
     if !fit.result.converged {
-        return Err(anyhow!(
+        return Err(Error::Unfinished(format!(
             "{}: stage `{}`: the fit of {} did not converge ({}); nothing written",
             study.file.display(),
             st.id,
             ds.meta.name,
             fit.result.status
-        ));
+        )));
     }
     let preds = if mode == Mode::Run {
         let problem = DatasetProblem::new(&model, &ds, &fit.params, &training, &fit.weights)
@@ -340,13 +337,8 @@ fn run_simulate(
 ) -> Result<SimOutcome> {
     let (ds, _) = thin(ds, st.max_rows);
     let (model, fixed, fixed_from) = stage_model(study, st, &ds, done)?;
-    let preds = runmodel::predict_dataset(&model, &ds).map_err(|e| {
-        anyhow::Error::new(e).context(format!(
-            "{}: stage `{}`: simulation failed",
-            study.file.display(),
-            st.id
-        ))
-    })?;
+    let preds = runmodel::predict_dataset(&model, &ds)
+        .map_err(|e| stage_failed(study, st, "simulation failed", e))?;
     let mut metrics = Vec::new();
     let mut rpm = Vec::new();
     let mut rms = BTreeMap::new();
@@ -357,7 +349,7 @@ fn run_simulate(
             Prediction::Lift(out) => {
                 let (_, input) = run
                     .input()
-                    .ok_or_else(|| anyhow!("run `{}`: no input", run.id))?;
+                    .ok_or_else(|| Error::Unfinished(format!("run `{}`: no input", run.id)))?;
                 metrics.push(Some(LiftMetrics::from_output(out, input, speed)?));
             }
             Prediction::Static(_) | Prediction::Traces(_) => metrics.push(None),
@@ -391,7 +383,7 @@ fn run_diagnose(
     st: &Stage,
     ds: &Dataset,
     done: &[(String, Outcome)],
-    quiet: bool,
+    progress: &dyn Progress,
 ) -> Result<DiagOutcome> {
     let (model, fixed, fixed_from) = stage_model(study, st, ds, done)?;
     let mut opts = DiagnoseOptions {
@@ -415,20 +407,12 @@ fn run_diagnose(
         opts.candidates = Some(set);
     }
     let label = format!("{} {}", study.name, st.id);
-    let progress = |msg: &str| {
-        if !quiet {
-            eprintln!("{label}: {msg}");
-        }
-    };
-    let diagnosis = diagnose(ds, &model, &fixed, &opts, &progress).map_err(|e| {
+    let lines = |msg: &str| progress.line(&format!("{label}: {msg}"));
+    let diagnosis = diagnose(ds, &model, &fixed, &opts, &lines).map_err(|e| {
         if e.is_bad_input() {
             stage_err(study, st, "dataset", e.to_string())
         } else {
-            anyhow::Error::new(e).context(format!(
-                "{}: stage `{}`: diagnosis failed",
-                study.file.display(),
-                st.id
-            ))
+            stage_failed(study, st, "diagnosis failed", e)
         }
     })?;
     diag_outcome(ds, model, fixed, fixed_from, diagnosis, st.rtol)
@@ -492,13 +476,13 @@ pub fn run_stage(
     ds: &Dataset,
     done: &[(String, Outcome)],
     mode: Mode,
-    quiet: bool,
+    progress: &dyn Progress,
 ) -> Result<Outcome> {
     Ok(match st.kind {
-        StageKind::Fit => Outcome::Fit(Box::new(run_fit(study, st, ds, done, mode, quiet)?)),
+        StageKind::Fit => Outcome::Fit(Box::new(run_fit(study, st, ds, done, mode, progress)?)),
         StageKind::Simulate => Outcome::Simulate(Box::new(run_simulate(study, st, ds, done)?)),
         StageKind::Diagnose => {
-            Outcome::Diagnose(Box::new(run_diagnose(study, st, ds, done, quiet)?))
+            Outcome::Diagnose(Box::new(run_diagnose(study, st, ds, done, progress)?))
         }
     })
 }

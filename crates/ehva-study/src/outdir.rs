@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use crate::{Error, Result};
 
 /// Marker files that identify a folder as ehva output (safe to replace).
 const MARKERS: &[&str] = &[
@@ -23,8 +23,7 @@ fn parent_and_name(path: &Path) -> Result<(PathBuf, String)> {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    std::fs::create_dir_all(&parent)
-        .with_context(|| format!("{}: cannot create", parent.display()))?;
+    std::fs::create_dir_all(&parent).map_err(|e| io(&parent, "cannot create", e))?;
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -42,13 +41,21 @@ pub fn check_target(target: &Path) -> Result<()> {
                 .unwrap_or(false)
                 || MARKERS.iter().any(|m| target.join(m).exists()));
         if !is_ours {
-            bail!(crate::InputError(format!(
+            return Err(Error::Input(format!(
                 "{}: exists and is not an earlier ehva output; refusing to replace it",
                 target.display()
             )));
         }
     }
     Ok(())
+}
+
+fn io(path: &Path, what: &'static str, source: std::io::Error) -> Error {
+    Error::Io {
+        path: path.to_path_buf(),
+        what,
+        source,
+    }
 }
 
 /// Runs `fill(staging)` and moves the staging folder to `target` on success.
@@ -60,23 +67,20 @@ where
     let (parent, name) = parent_and_name(target)?;
     let staging = parent.join(format!(".{name}.staging-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&staging);
-    std::fs::create_dir_all(&staging)
-        .with_context(|| format!("{}: cannot create", staging.display()))?;
+    std::fs::create_dir_all(&staging).map_err(|e| io(&staging, "cannot create", e))?;
     if let Err(e) = fill(&staging) {
         let _ = std::fs::remove_dir_all(&staging);
         return Err(e);
     }
     let old = parent.join(format!(".{name}.old-{}", std::process::id()));
     if target.exists() {
-        std::fs::rename(target, &old)
-            .with_context(|| format!("{}: cannot move aside", target.display()))?;
+        std::fs::rename(target, &old).map_err(|e| io(target, "cannot move aside", e))?;
     }
     if let Err(e) = std::fs::rename(&staging, target) {
         if old.exists() {
             let _ = std::fs::rename(&old, target);
         }
-        return Err(e)
-            .with_context(|| format!("{}: cannot move output into place", target.display()));
+        return Err(io(target, "cannot move output into place", e));
     }
     let _ = std::fs::remove_dir_all(&old);
     Ok(())
@@ -86,8 +90,8 @@ where
 pub fn write_file_atomically(path: &Path, contents: &[u8]) -> Result<()> {
     let (parent, name) = parent_and_name(path)?;
     let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
-    std::fs::write(&tmp, contents).with_context(|| format!("{}: cannot write", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))?;
+    std::fs::write(&tmp, contents).map_err(|e| io(&tmp, "cannot write", e))?;
+    std::fs::rename(&tmp, path).map_err(|e| io(path, "cannot write", e))?;
     Ok(())
 }
 
@@ -108,7 +112,7 @@ mod tests {
         write_atomically(&out, |d| Ok(std::fs::write(d.join("dataset.toml"), "v1")?)).unwrap();
         let r = write_atomically(&out, |d| {
             std::fs::write(d.join("dataset.toml"), "v2")?;
-            bail!("boom")
+            Err(Error::Unfinished("boom".into()))
         });
         assert!(r.is_err());
         assert_eq!(

@@ -2,13 +2,13 @@
 //! pressure against modes A and B with the 95 % band, the trade-off against the closing-time
 //! limit and the uncertainty the design tolerates.
 
-use anyhow::Result;
+use crate::Result;
 
 use ehva_data::Dataset;
 use ehva_design::assess::{Assessment, Band, Trace};
 use ehva_report::{Axis, Cell, Color, Figure, HtmlReport, Panel, RefLine, Series, Table, Unit};
 
-use super::{DesignArgs, RunDesign};
+use super::{DesignConfig, RunDesign};
 
 fn fmt(v: Option<f64>, scale: f64, prec: usize) -> String {
     v.map_or("-".into(), |x| format!("{:.*}", prec, x * scale))
@@ -261,7 +261,7 @@ fn tolerance_text(d: &RunDesign, sd_scale: f64) -> String {
     )
 }
 
-pub(super) fn page(ds: &Dataset, a: &DesignArgs, designs: &[RunDesign]) -> Result<HtmlReport> {
+pub(super) fn page(ds: &Dataset, a: &DesignConfig, designs: &[RunDesign]) -> Result<HtmlReport> {
     let t_max = a.max_closing_time_s;
     let mut r = HtmlReport::new(format!("Soft seating by design: {}", ds.meta.name));
     r.subtitle(format!(

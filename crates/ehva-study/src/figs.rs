@@ -7,7 +7,7 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::Result;
+use crate::Result;
 
 use ehva_data::{Edge3, InputKind, Run, TestKind};
 use ehva_diagnosis::Diagnosis;

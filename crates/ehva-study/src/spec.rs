@@ -524,34 +524,8 @@ pub fn parse(text: &str, path: &Path) -> Result<Study, StudyError> {
         ),
     })?;
     let top = Keys::new(&file, "", &root);
-    match top.string("format")? {
-        Some(f) if f == FORMAT => {}
-        Some(f) => {
-            return Err(top.err(
-                "format",
-                format!("unknown format `{f}` (expected `{FORMAT}`)"),
-            ))
-        }
-        None => {
-            return Err(top.err(
-                "format",
-                format!("missing (required: format = \"{FORMAT}\")"),
-            ))
-        }
-    }
-    let name = path
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    if !is_id(&name) {
-        return Err(StudyError {
-            file: file.clone(),
-            key: "-".into(),
-            message: format!(
-                "the file name `{name}` must be a folder-safe study name (letters, digits, - and _): it names reports/<study>/"
-            ),
-        });
-    }
+    check_format(&top)?;
+    let name = study_name(&file, path)?;
     let title = top.required_string("title")?;
     let description = top.string("description")?;
     let margin = top.number("margin")?.unwrap_or(0.10);
@@ -562,51 +536,8 @@ pub fn parse(text: &str, path: &Path) -> Result<Study, StudyError> {
         ));
     }
     let base = path.parent().unwrap_or(Path::new(""));
-
-    let mut stages: Vec<Stage> = Vec::new();
-    match top.get("stage") {
-        None => return Err(top.err("stage", "missing: a study needs at least one [[stage]]")),
-        Some(toml::Value::Array(a)) if !a.is_empty() => {
-            for (i, v) in a.iter().enumerate() {
-                let toml::Value::Table(t) = v else {
-                    return Err(top.err(&format!("stage[{i}]"), "expected a table ([[stage]])"));
-                };
-                let st = parse_stage(&file, i, t, base, &stages)?;
-                stages.push(st);
-            }
-        }
-        Some(_) => return Err(top.err("stage", "expected one or more [[stage]] tables")),
-    }
-
-    let mut thresholds = Vec::new();
-    match top.get("threshold") {
-        None => {}
-        Some(toml::Value::Array(a)) => {
-            for (i, v) in a.iter().enumerate() {
-                let toml::Value::Table(t) = v else {
-                    return Err(top.err(
-                        &format!("threshold[{i}]"),
-                        "expected a table ([[threshold]])",
-                    ));
-                };
-                thresholds.push(parse_threshold(&file, i, t, &stages)?);
-            }
-        }
-        Some(_) => return Err(top.err("threshold", "expected [[threshold]] tables")),
-    }
-    let mut seen = BTreeSet::new();
-    for t in &thresholds {
-        if !seen.insert((t.stage.clone(), t.run.clone(), t.channel.clone())) {
-            return Err(StudyError {
-                file: file.clone(),
-                key: format!("threshold[{}]", t.index - 1),
-                message: format!(
-                    "a second threshold for stage `{}`, run `{}`, channel `{}`",
-                    t.stage, t.run, t.channel
-                ),
-            });
-        }
-    }
+    let stages = parse_stages(&top, base)?;
+    let thresholds = parse_thresholds(&top, &stages)?;
     let ids: Vec<String> = stages.iter().map(|s| s.id.clone()).collect();
     let claims = super::er::parse_claims(&file, &root, &ids)?;
     top.unknown(
@@ -633,6 +564,95 @@ pub fn parse(text: &str, path: &Path) -> Result<Study, StudyError> {
     })
 }
 
+/// `format` is present and [`FORMAT`].
+fn check_format(top: &Keys) -> Result<(), StudyError> {
+    match top.string("format")? {
+        Some(f) if f == FORMAT => Ok(()),
+        Some(f) => Err(top.err(
+            "format",
+            format!("unknown format `{f}` (expected `{FORMAT}`)"),
+        )),
+        None => Err(top.err(
+            "format",
+            format!("missing (required: format = \"{FORMAT}\")"),
+        )),
+    }
+}
+
+/// The study's name, its file stem, which must be folder-safe.
+fn study_name(file: &str, path: &Path) -> Result<String, StudyError> {
+    let name = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    if !is_id(&name) {
+        return Err(StudyError {
+            file: file.to_string(),
+            key: "-".into(),
+            message: format!(
+                "the file name `{name}` must be a folder-safe study name (letters, digits, - and _): it names reports/<study>/"
+            ),
+        });
+    }
+    Ok(name)
+}
+
+/// The `[[stage]]` tables, at least one, in file order.
+fn parse_stages(top: &Keys, base: &Path) -> Result<Vec<Stage>, StudyError> {
+    let mut stages: Vec<Stage> = Vec::new();
+    match top.get("stage") {
+        None => return Err(top.err("stage", "missing: a study needs at least one [[stage]]")),
+        Some(toml::Value::Array(a)) if !a.is_empty() => {
+            for (i, v) in a.iter().enumerate() {
+                let toml::Value::Table(t) = v else {
+                    return Err(top.err(&format!("stage[{i}]"), "expected a table ([[stage]])"));
+                };
+                let st = parse_stage(top.file, i, t, base, &stages)?;
+                stages.push(st);
+            }
+        }
+        Some(_) => return Err(top.err("stage", "expected one or more [[stage]] tables")),
+    }
+    Ok(stages)
+}
+
+/// The `[[threshold]]` tables, at most one per stage, run and channel.
+fn parse_thresholds(top: &Keys, stages: &[Stage]) -> Result<Vec<Threshold>, StudyError> {
+    let mut thresholds = Vec::new();
+    match top.get("threshold") {
+        None => {}
+        Some(toml::Value::Array(a)) => {
+            for (i, v) in a.iter().enumerate() {
+                let toml::Value::Table(t) = v else {
+                    return Err(top.err(
+                        &format!("threshold[{i}]"),
+                        "expected a table ([[threshold]])",
+                    ));
+                };
+                thresholds.push(parse_threshold(top.file, i, t, stages)?);
+            }
+        }
+        Some(_) => return Err(top.err("threshold", "expected [[threshold]] tables")),
+    }
+    let mut seen = BTreeSet::new();
+    for t in &thresholds {
+        if !seen.insert((t.stage.clone(), t.run.clone(), t.channel.clone())) {
+            return Err(StudyError {
+                file: top.file.to_string(),
+                key: format!("threshold[{}]", t.index - 1),
+                message: format!(
+                    "a second threshold for stage `{}`, run `{}`, channel `{}`",
+                    t.stage, t.run, t.channel
+                ),
+            });
+        }
+    }
+    Ok(thresholds)
+}
+
+/// One `[[stage]]` table, checked key by key in a fixed order (the first problem found is the
+/// one reported): identity, the keys every stage has, then the keys of its kind, then the
+/// search keys of fit and diagnose stages, then unknown keys.
 fn parse_stage(
     file: &str,
     i: usize,
@@ -641,6 +661,35 @@ fn parse_stage(
     earlier: &[Stage],
 ) -> Result<Stage, StudyError> {
     let k = Keys::new(file, format!("stage[{i}]"), t);
+    let (id, kind) = stage_identity(&k, earlier)?;
+    let mut st = stage_common(&k, i, id, kind, base, earlier)?;
+    let extra: &[&str] = match kind {
+        StageKind::Fit => {
+            fit_keys(&k, &mut st)?;
+            STAGE_FIT
+        }
+        StageKind::Simulate => {
+            simulate_keys(&k, file, i, &mut st)?;
+            STAGE_SIMULATE
+        }
+        StageKind::Diagnose => {
+            diagnose_keys(&k, &mut st)?;
+            STAGE_DIAGNOSE
+        }
+    };
+    if matches!(kind, StageKind::Fit | StageKind::Diagnose) {
+        st.starts = k.count("starts")?.unwrap_or(0);
+        st.seed = k.count("seed")?.map(|s| s as u64).unwrap_or(1);
+        st.profiles = k.boolean("profiles")?.unwrap_or(kind == StageKind::Fit);
+    }
+    let mut allowed: Vec<&str> = STAGE_COMMON.to_vec();
+    allowed.extend_from_slice(extra);
+    k.unknown(&allowed, &format!("a {} stage", kind.as_str()))?;
+    Ok(st)
+}
+
+/// `id` (unique, a plain word) and `kind`.
+fn stage_identity(k: &Keys, earlier: &[Stage]) -> Result<(String, StageKind), StudyError> {
     let id = k.required_string("id")?;
     if !is_id(&id) {
         return Err(k.err("id", format!("`{id}`: use letters, digits, - and _")));
@@ -659,9 +708,83 @@ fn parse_stage(
             ))
         }
     };
-    let dataset_key = k.required_string("dataset")?;
-    let dataset = base.join(&dataset_key);
+    Ok((id, kind))
+}
 
+/// The keys every stage kind has ([`STAGE_COMMON`]); the kind-specific fields keep their
+/// defaults here.
+fn stage_common(
+    k: &Keys,
+    i: usize,
+    id: String,
+    kind: StageKind,
+    base: &Path,
+    earlier: &[Stage],
+) -> Result<Stage, StudyError> {
+    let dataset_key = k.required_string("dataset")?;
+    let mut st = Stage::new(i, id, kind, &dataset_key, base);
+    st.effects = stage_effects(k)?;
+    st.fix = k.symbol_values("fix")?;
+    st.fix_from = stage_fix_from(k, earlier)?;
+    st.params = k.symbol_values("params")?;
+    (st.servovalve, st.rtol, st.max_rows) = stage_solver(k)?;
+    st.figures = stage_figures(k, kind)?;
+    st.lift_runs = k.strings("lift_runs")?.unwrap_or_default();
+    st.run_titles = stage_run_titles(k)?;
+    st.title = k.string("title")?;
+    st.text = k.string("text")?;
+    Ok(st)
+}
+
+impl Stage {
+    /// Stage `index` of `kind` on the dataset folder `dataset_key` (resolved against
+    /// `base`), every other key at its default: the stage of a study file that gives only
+    /// `id`, `kind` and `dataset`.
+    pub fn new(
+        index: usize,
+        id: impl Into<String>,
+        kind: StageKind,
+        dataset_key: &str,
+        base: &Path,
+    ) -> Stage {
+        Stage {
+            index,
+            id: id.into(),
+            kind,
+            title: None,
+            text: None,
+            dataset_key: dataset_key.to_string(),
+            dataset: base.join(dataset_key),
+            effects: Vec::new(),
+            free: None,
+            fix: BTreeMap::new(),
+            fix_from: Vec::new(),
+            params: BTreeMap::new(),
+            per_run: Vec::new(),
+            bounds: BTreeMap::new(),
+            sigma: BTreeMap::new(),
+            runs: None,
+            starts: 0,
+            seed: 1,
+            profiles: kind == StageKind::Fit,
+            reweight: false,
+            servovalve: "reduced".into(),
+            rtol: None,
+            max_iterations: None,
+            max_rows: 0,
+            figures: Vec::new(),
+            lift_runs: Vec::new(),
+            run_titles: BTreeMap::new(),
+            engine_speed_rpm: None,
+            reference: None,
+            candidates: None,
+            max_steps: None,
+        }
+    }
+}
+
+/// `effects`: names from the catalogue.
+fn stage_effects(k: &Keys) -> Result<Vec<String>, StudyError> {
     let effects = k.strings("effects")?.unwrap_or_default();
     for (j, e) in effects.iter().enumerate() {
         if Effect::from_name(e).is_err() {
@@ -678,7 +801,11 @@ fn parse_stage(
             ));
         }
     }
-    let fix = k.symbol_values("fix")?;
+    Ok(effects)
+}
+
+/// `fix_from`: earlier stages that estimate something.
+fn stage_fix_from(k: &Keys, earlier: &[Stage]) -> Result<Vec<String>, StudyError> {
     let fix_from = k.strings("fix_from")?.unwrap_or_default();
     for (j, f) in fix_from.iter().enumerate() {
         match earlier.iter().find(|s| &s.id == f) {
@@ -704,7 +831,11 @@ fn parse_stage(
             Some(_) => {}
         }
     }
-    let params = k.symbol_values("params")?;
+    Ok(fix_from)
+}
+
+/// `servovalve`, `rtol` and `max_rows`: how the model is built and integrated.
+fn stage_solver(k: &Keys) -> Result<(String, Option<f64>, usize), StudyError> {
     let servovalve = k.string("servovalve")?.unwrap_or_else(|| "reduced".into());
     if !["reduced", "two-stage", "flapper-nozzle", "auto"].contains(&servovalve.as_str()) {
         return Err(k.err(
@@ -725,6 +856,11 @@ fn parse_stage(
             format!("{max_rows}: at least 50 (or 0 = every row)"),
         ));
     }
+    Ok((servovalve, rtol, max_rows))
+}
+
+/// `figures`: known kinds this stage kind draws, each once.
+fn stage_figures(k: &Keys, kind: StageKind) -> Result<Vec<FigureKind>, StudyError> {
     let mut figures = Vec::new();
     for (j, f) in k.strings("figures")?.unwrap_or_default().iter().enumerate() {
         let key = format!("figures[{j}]");
@@ -752,7 +888,11 @@ fn parse_stage(
         }
         figures.push(fk);
     }
-    let lift_runs = k.strings("lift_runs")?.unwrap_or_default();
+    Ok(figures)
+}
+
+/// `run_titles`: run id = title string.
+fn stage_run_titles(k: &Keys) -> Result<BTreeMap<String, String>, StudyError> {
     let mut run_titles = BTreeMap::new();
     if let Some(rt) = k.table("run_titles")? {
         for (r, v) in rt {
@@ -769,149 +909,122 @@ fn parse_stage(
             }
         }
     }
-    let title = k.string("title")?;
-    let text = k.string("text")?;
+    Ok(run_titles)
+}
 
-    let mut st = Stage {
-        index: i,
-        id,
-        kind,
-        title,
-        text,
-        dataset_key,
-        dataset,
-        effects,
-        free: None,
-        fix,
-        fix_from,
-        params,
-        per_run: Vec::new(),
-        bounds: BTreeMap::new(),
-        sigma: BTreeMap::new(),
-        runs: None,
-        starts: 0,
-        seed: 1,
-        profiles: kind == StageKind::Fit,
-        reweight: false,
-        servovalve,
-        rtol,
-        max_iterations: None,
-        max_rows,
-        figures,
-        lift_runs,
-        run_titles,
-        engine_speed_rpm: None,
-        reference: None,
-        candidates: None,
-        max_steps: None,
-    };
-    let extra: &[&str] = match kind {
-        StageKind::Fit => STAGE_FIT,
-        StageKind::Simulate => STAGE_SIMULATE,
-        StageKind::Diagnose => STAGE_DIAGNOSE,
-    };
-    match kind {
-        StageKind::Fit => {
-            st.free = k.strings("free")?;
-            if let Some(free) = &st.free {
-                for (j, s) in free.iter().enumerate() {
-                    check_symbol(s).map_err(|m| k.err(&format!("free[{j}]"), m))?;
-                    if st.fix.contains_key(s) {
-                        return Err(k.err(&format!("free[{j}]"), format!("`{s}` is also in `fix`")));
-                    }
-                }
+/// The keys of a fit stage ([`STAGE_FIT`] before the search keys).
+fn fit_keys(k: &Keys, st: &mut Stage) -> Result<(), StudyError> {
+    st.free = k.strings("free")?;
+    if let Some(free) = &st.free {
+        for (j, s) in free.iter().enumerate() {
+            check_symbol(s).map_err(|m| k.err(&format!("free[{j}]"), m))?;
+            if st.fix.contains_key(s) {
+                return Err(k.err(&format!("free[{j}]"), format!("`{s}` is also in `fix`")));
             }
-            st.per_run = k.strings("per_run")?.unwrap_or_default();
-            for (j, s) in st.per_run.iter().enumerate() {
-                check_symbol(s).map_err(|m| k.err(&format!("per_run[{j}]"), m))?;
-            }
-            if let Some(b) = k.table("bounds")? {
-                for (s, v) in b {
-                    let key = format!("bounds.{s}");
-                    check_symbol(s).map_err(|m| k.err(&key, m))?;
-                    let pair = match v {
-                        toml::Value::Array(a) if a.len() == 2 => {
-                            match (number_value(&a[0]), number_value(&a[1])) {
-                                (Some(lo), Some(hi)) => Some((lo, hi)),
-                                _ => None,
-                            }
-                        }
+        }
+    }
+    st.per_run = k.strings("per_run")?.unwrap_or_default();
+    for (j, s) in st.per_run.iter().enumerate() {
+        check_symbol(s).map_err(|m| k.err(&format!("per_run[{j}]"), m))?;
+    }
+    st.bounds = fit_bounds(k)?;
+    st.sigma = fit_sigma(k)?;
+    st.runs = k.strings("runs")?;
+    if st.runs.as_ref().is_some_and(|r| r.is_empty()) {
+        return Err(k.err(
+            "runs",
+            "an empty list: name the training runs, or leave the key out for all",
+        ));
+    }
+    st.reweight = k.boolean("reweight")?.unwrap_or(false);
+    st.max_iterations = k.count("max_iterations")?;
+    if st.max_iterations == Some(0) {
+        return Err(k.err("max_iterations", "must be at least 1"));
+    }
+    Ok(())
+}
+
+/// `bounds`: symbol = [lower, upper] in SI, lower below upper.
+fn fit_bounds(k: &Keys) -> Result<BTreeMap<String, (f64, f64)>, StudyError> {
+    let mut bounds = BTreeMap::new();
+    if let Some(b) = k.table("bounds")? {
+        for (s, v) in b {
+            let key = format!("bounds.{s}");
+            check_symbol(s).map_err(|m| k.err(&key, m))?;
+            let pair = match v {
+                toml::Value::Array(a) if a.len() == 2 => {
+                    match (number_value(&a[0]), number_value(&a[1])) {
+                        (Some(lo), Some(hi)) => Some((lo, hi)),
                         _ => None,
-                    };
-                    let (lo, hi) = pair
-                        .ok_or_else(|| k.err(&key, "expected [lower, upper], two numbers (SI)"))?;
-                    if lo >= hi {
-                        return Err(k.err(&key, format!("lower {lo} must be below upper {hi}")));
-                    }
-                    st.bounds.insert(s.clone(), (lo, hi));
-                }
-            }
-            if let Some(sg) = k.table("sigma")? {
-                for (c, v) in sg {
-                    let key = format!("sigma.{c}");
-                    let x = number_value(v)
-                        .filter(|x| *x > 0.0)
-                        .ok_or_else(|| k.err(&key, "expected a positive number (SI)"))?;
-                    st.sigma.insert(c.clone(), x);
-                }
-            }
-            st.runs = k.strings("runs")?;
-            if st.runs.as_ref().is_some_and(|r| r.is_empty()) {
-                return Err(k.err(
-                    "runs",
-                    "an empty list: name the training runs, or leave the key out for all",
-                ));
-            }
-            st.reweight = k.boolean("reweight")?.unwrap_or(false);
-            st.max_iterations = k.count("max_iterations")?;
-            if st.max_iterations == Some(0) {
-                return Err(k.err("max_iterations", "must be at least 1"));
-            }
-        }
-        StageKind::Simulate => {
-            st.engine_speed_rpm = k.number("engine_speed_rpm")?;
-            if let Some(r) = st.engine_speed_rpm {
-                if r <= 0.0 {
-                    return Err(k.err("engine_speed_rpm", format!("{r} must be positive")));
-                }
-            }
-            if let Some(rt) = k.table("reference")? {
-                st.reference = Some(parse_reference(file, i, rt)?);
-            }
-        }
-        StageKind::Diagnose => {
-            if let Some(c) = k.strings("candidates")? {
-                for (j, e) in c.iter().enumerate() {
-                    if Effect::from_name(e).is_err() {
-                        return Err(k.err(
-                            &format!("candidates[{j}]"),
-                            format!("unknown effect `{e}` (`ehva effects` lists them)"),
-                        ));
                     }
                 }
-                st.candidates = Some(c);
+                _ => None,
+            };
+            let (lo, hi) =
+                pair.ok_or_else(|| k.err(&key, "expected [lower, upper], two numbers (SI)"))?;
+            if lo >= hi {
+                return Err(k.err(&key, format!("lower {lo} must be below upper {hi}")));
             }
-            st.max_steps = k.count("max_steps")?;
-            if st.max_steps == Some(0) {
-                return Err(k.err("max_steps", "must be at least 1"));
-            }
-            if !st.effects.is_empty() {
+            bounds.insert(s.clone(), (lo, hi));
+        }
+    }
+    Ok(bounds)
+}
+
+/// `sigma`: channel = positive noise level in SI.
+fn fit_sigma(k: &Keys) -> Result<BTreeMap<String, f64>, StudyError> {
+    let mut sigma = BTreeMap::new();
+    if let Some(sg) = k.table("sigma")? {
+        for (c, v) in sg {
+            let key = format!("sigma.{c}");
+            let x = number_value(v)
+                .filter(|x| *x > 0.0)
+                .ok_or_else(|| k.err(&key, "expected a positive number (SI)"))?;
+            sigma.insert(c.clone(), x);
+        }
+    }
+    Ok(sigma)
+}
+
+/// The keys of a simulate stage ([`STAGE_SIMULATE`]).
+fn simulate_keys(k: &Keys, file: &str, i: usize, st: &mut Stage) -> Result<(), StudyError> {
+    st.engine_speed_rpm = k.number("engine_speed_rpm")?;
+    if let Some(r) = st.engine_speed_rpm {
+        if r <= 0.0 {
+            return Err(k.err("engine_speed_rpm", format!("{r} must be positive")));
+        }
+    }
+    if let Some(rt) = k.table("reference")? {
+        st.reference = Some(parse_reference(file, i, rt)?);
+    }
+    Ok(())
+}
+
+/// The keys of a diagnose stage ([`STAGE_DIAGNOSE`] before the search keys); its effects are
+/// chosen, not given.
+fn diagnose_keys(k: &Keys, st: &mut Stage) -> Result<(), StudyError> {
+    if let Some(c) = k.strings("candidates")? {
+        for (j, e) in c.iter().enumerate() {
+            if Effect::from_name(e).is_err() {
                 return Err(k.err(
-                    "effects",
-                    "a diagnose stage chooses its effects; restrict them with `candidates`",
+                    &format!("candidates[{j}]"),
+                    format!("unknown effect `{e}` (`ehva effects` lists them)"),
                 ));
             }
         }
+        st.candidates = Some(c);
     }
-    if matches!(kind, StageKind::Fit | StageKind::Diagnose) {
-        st.starts = k.count("starts")?.unwrap_or(0);
-        st.seed = k.count("seed")?.map(|s| s as u64).unwrap_or(1);
-        st.profiles = k.boolean("profiles")?.unwrap_or(kind == StageKind::Fit);
+    st.max_steps = k.count("max_steps")?;
+    if st.max_steps == Some(0) {
+        return Err(k.err("max_steps", "must be at least 1"));
     }
-    let mut allowed: Vec<&str> = STAGE_COMMON.to_vec();
-    allowed.extend_from_slice(extra);
-    k.unknown(&allowed, &format!("a {} stage", kind.as_str()))?;
-    Ok(st)
+    if !st.effects.is_empty() {
+        return Err(k.err(
+            "effects",
+            "a diagnose stage chooses its effects; restrict them with `candidates`",
+        ));
+    }
+    Ok(())
 }
 
 fn parse_reference(file: &str, i: usize, t: &toml::Table) -> Result<Reference, StudyError> {
@@ -1056,173 +1169,165 @@ impl Study {
     pub fn check_datasets(&self, datasets: &[Option<&Dataset>]) -> Result<(), StudyError> {
         for (st, ds) in self.stages.iter().zip(datasets) {
             let Some(ds) = ds else { continue };
-            let has = |r: &str| ds.runs.iter().any(|x| x.id == r);
-            for (j, e) in st.effects.iter().enumerate() {
-                let e = Effect::from_name(e).expect("checked on parse");
-                if !ehva_model::runmodel::effect_applies(e, ds.device.kind) {
-                    return Err(self.stage_err(
-                        st,
-                        &format!("effects[{j}]"),
-                        format!(
-                            "effect `{e}` does not apply to a {} dataset",
-                            ds.device.kind
-                        ),
-                    ));
-                }
-            }
-            if st.kind != StageKind::Simulate && ds.meta.inputs_only() {
+            self.check_effects(st, ds)?;
+            self.check_measured(st, ds)?;
+            self.check_run_ids(st, ds)?;
+            self.check_figures(st, ds)?;
+        }
+        for t in &self.thresholds {
+            self.check_threshold(t, datasets)?;
+        }
+        Ok(())
+    }
+
+    /// The stage's effects apply to the dataset's device kind.
+    fn check_effects(&self, st: &Stage, ds: &Dataset) -> Result<(), StudyError> {
+        for (j, e) in st.effects.iter().enumerate() {
+            let e = Effect::from_name(e).expect("checked on parse");
+            if !ehva_model::runmodel::effect_applies(e, ds.device.kind) {
                 return Err(self.stage_err(
                     st,
-                    "dataset",
+                    &format!("effects[{j}]"),
                     format!(
-                        "`{}` is an input set (inputs_only = true): nothing measured to {}; use a simulate stage",
-                        st.dataset_key,
-                        st.kind.as_str()
+                        "effect `{e}` does not apply to a {} dataset",
+                        ds.device.kind
                     ),
                 ));
             }
-            if let Some(runs) = &st.runs {
-                for (j, r) in runs.iter().enumerate() {
-                    if !has(r) {
-                        return Err(self.stage_err(
-                            st,
-                            &format!("runs[{j}]"),
-                            format!(
-                                "no run `{r}` in dataset {} (runs: {})",
-                                ds.meta.name,
-                                ds.run_ids()
-                            ),
-                        ));
-                    }
-                }
+        }
+        Ok(())
+    }
+
+    /// Only a simulate stage may run on an input set.
+    fn check_measured(&self, st: &Stage, ds: &Dataset) -> Result<(), StudyError> {
+        if st.kind != StageKind::Simulate && ds.meta.inputs_only() {
+            return Err(self.stage_err(
+                st,
+                "dataset",
+                format!(
+                    "`{}` is an input set (inputs_only = true): nothing measured to {}; use a simulate stage",
+                    st.dataset_key,
+                    st.kind.as_str()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Every run the stage names (`runs`, `lift_runs`, `run_titles`, `reference.values`) is in
+    /// the dataset; lift runs are lift traces.
+    fn check_run_ids(&self, st: &Stage, ds: &Dataset) -> Result<(), StudyError> {
+        let missing = |key: String, r: &str| -> Result<(), StudyError> {
+            if ds.runs.iter().any(|x| x.id == r) {
+                Ok(())
+            } else {
+                Err(self.stage_err(st, &key, no_run(r, ds)))
             }
-            for (j, r) in st.lift_runs.iter().enumerate() {
-                match ds.run(r) {
-                    None => {
-                        return Err(self.stage_err(
-                            st,
-                            &format!("lift_runs[{j}]"),
-                            format!(
-                                "no run `{r}` in dataset {} (runs: {})",
-                                ds.meta.name,
-                                ds.run_ids()
-                            ),
-                        ))
-                    }
-                    Some(run) if run.test != ehva_data::TestKind::LiftTrace => {
-                        return Err(self.stage_err(
-                            st,
-                            &format!("lift_runs[{j}]"),
-                            format!("run `{r}` is a {} run, not a lift trace", run.test),
-                        ))
-                    }
-                    Some(_) => {}
-                }
+        };
+        if let Some(runs) = &st.runs {
+            for (j, r) in runs.iter().enumerate() {
+                missing(format!("runs[{j}]"), r)?;
             }
-            for r in st.run_titles.keys() {
-                if !has(r) {
+        }
+        for (j, r) in st.lift_runs.iter().enumerate() {
+            missing(format!("lift_runs[{j}]"), r)?;
+            if let Some(run) = ds.run(r) {
+                if run.test != ehva_data::TestKind::LiftTrace {
                     return Err(self.stage_err(
                         st,
-                        &format!("run_titles.{r}"),
-                        format!(
-                            "no run `{r}` in dataset {} (runs: {})",
-                            ds.meta.name,
-                            ds.run_ids()
-                        ),
-                    ));
-                }
-            }
-            if let Some(rf) = &st.reference {
-                for r in rf.values.keys() {
-                    if !has(r) {
-                        return Err(self.stage_err(
-                            st,
-                            &format!("reference.values.{r}"),
-                            format!(
-                                "no run `{r}` in dataset {} (runs: {})",
-                                ds.meta.name,
-                                ds.run_ids()
-                            ),
-                        ));
-                    }
-                }
-            }
-            for (j, f) in st.figures.iter().enumerate() {
-                if let Some(test) = f.test() {
-                    if !ds.runs.iter().any(|r| r.test == test) {
-                        return Err(self.stage_err(
-                            st,
-                            &format!("figures[{j}]"),
-                            format!(
-                                "figure `{}` needs {test} runs; dataset {} has none",
-                                f.name(),
-                                ds.meta.name
-                            ),
-                        ));
-                    }
-                }
-                let kind_ok = match f {
-                    FigureKind::FlowCharacteristics => {
-                        ds.device.kind == DeviceKind::ServovalveThreeWay
-                    }
-                    FigureKind::FlowGain | FigureKind::PressureGain => {
-                        ds.device.kind == DeviceKind::ServovalveFourWay
-                    }
-                    _ => true,
-                };
-                if !kind_ok {
-                    return Err(self.stage_err(
-                        st,
-                        &format!("figures[{j}]"),
-                        format!(
-                            "figure `{}` does not fit a {} dataset{}",
-                            f.name(),
-                            ds.device.kind,
-                            if *f == FigureKind::FlowCharacteristics {
-                                " (use flow_gain for a 4-way valve)"
-                            } else {
-                                " (use flow_characteristics for a 3-way valve)"
-                            }
-                        ),
+                        &format!("lift_runs[{j}]"),
+                        format!("run `{r}` is a {} run, not a lift trace", run.test),
                     ));
                 }
             }
         }
-        for t in &self.thresholds {
-            let si = self
-                .stages
-                .iter()
-                .position(|s| s.id == t.stage)
-                .expect("checked on parse");
-            let Some(ds) = datasets[si] else { continue };
-            let err = |key: &str, message: String| StudyError {
-                file: self.file.display().to_string(),
-                key: format!("threshold[{}].{key}", t.index - 1),
-                message,
+        for r in st.run_titles.keys() {
+            missing(format!("run_titles.{r}"), r)?;
+        }
+        if let Some(rf) = &st.reference {
+            for r in rf.values.keys() {
+                missing(format!("reference.values.{r}"), r)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Each figure has runs of its test kind and fits the device kind.
+    fn check_figures(&self, st: &Stage, ds: &Dataset) -> Result<(), StudyError> {
+        for (j, f) in st.figures.iter().enumerate() {
+            if let Some(test) = f.test() {
+                if !ds.runs.iter().any(|r| r.test == test) {
+                    return Err(self.stage_err(
+                        st,
+                        &format!("figures[{j}]"),
+                        format!(
+                            "figure `{}` needs {test} runs; dataset {} has none",
+                            f.name(),
+                            ds.meta.name
+                        ),
+                    ));
+                }
+            }
+            let kind_ok = match f {
+                FigureKind::FlowCharacteristics => ds.device.kind == DeviceKind::ServovalveThreeWay,
+                FigureKind::FlowGain | FigureKind::PressureGain => {
+                    ds.device.kind == DeviceKind::ServovalveFourWay
+                }
+                _ => true,
             };
-            let Some(run) = ds.run(&t.run) else {
-                return Err(err(
-                    "run",
+            if !kind_ok {
+                return Err(self.stage_err(
+                    st,
+                    &format!("figures[{j}]"),
                     format!(
-                        "no run `{}` in dataset {} (runs: {})",
-                        t.run,
-                        ds.meta.name,
-                        ds.run_ids()
-                    ),
-                ));
-            };
-            let chans = fitted_channels(run);
-            if !chans.contains(&t.channel.as_str()) {
-                return Err(err(
-                    "channel",
-                    format!(
-                        "run `{}` has no fitted channel `{}` (it has: {})",
-                        t.run,
-                        t.channel,
-                        chans.join(", ")
+                        "figure `{}` does not fit a {} dataset{}",
+                        f.name(),
+                        ds.device.kind,
+                        if *f == FigureKind::FlowCharacteristics {
+                            " (use flow_gain for a 4-way valve)"
+                        } else {
+                            " (use flow_characteristics for a 3-way valve)"
+                        }
                     ),
                 ));
             }
+        }
+        Ok(())
+    }
+
+    /// A threshold's run is in its stage's dataset and has the channel as a fitted one.
+    fn check_threshold(
+        &self,
+        t: &Threshold,
+        datasets: &[Option<&Dataset>],
+    ) -> Result<(), StudyError> {
+        let si = self
+            .stages
+            .iter()
+            .position(|s| s.id == t.stage)
+            .expect("checked on parse");
+        let Some(ds) = datasets[si] else {
+            return Ok(());
+        };
+        let err = |key: &str, message: String| StudyError {
+            file: self.file.display().to_string(),
+            key: format!("threshold[{}].{key}", t.index - 1),
+            message,
+        };
+        let Some(run) = ds.run(&t.run) else {
+            return Err(err("run", no_run(&t.run, ds)));
+        };
+        let chans = fitted_channels(run);
+        if !chans.contains(&t.channel.as_str()) {
+            return Err(err(
+                "channel",
+                format!(
+                    "run `{}` has no fitted channel `{}` (it has: {})",
+                    t.run,
+                    t.channel,
+                    chans.join(", ")
+                ),
+            ));
         }
         Ok(())
     }
@@ -1248,6 +1353,15 @@ impl Study {
             .map(|(i, _)| i)
             .collect()
     }
+}
+
+/// The message for a run id the dataset lacks.
+fn no_run(r: &str, ds: &Dataset) -> String {
+    format!(
+        "no run `{r}` in dataset {} (runs: {})",
+        ds.meta.name,
+        ds.run_ids()
+    )
 }
 
 #[cfg(test)]

@@ -6,7 +6,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use anyhow::Result;
+use crate::Result;
 use serde_json::{json, Value};
 
 use ehva_data::{Run, TestKind};

@@ -4,11 +4,11 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::Result;
+use crate::Result;
 use serde_json::{json, Value};
 
 use ehva_data::Dataset;
-use ehva_diagnosis::{Diagnosis, ModelReport};
+use ehva_diagnosis::{Diagnosis, ModelReport, Step};
 use ehva_estimate::fit::Side;
 use ehva_model::datafit::output;
 use ehva_report::ticks::format_sig;
@@ -18,7 +18,7 @@ use ehva_sim::Params;
 use super::exec::{DiagOutcome, FitOutcome, Outcome, SimOutcome};
 use super::figs::{self, channel_unit, View};
 use super::gate::{GateResult, Suggestion};
-use super::spec::{FigureKind, Stage, Study, METRICS};
+use super::spec::{FigureKind, Reference, Stage, Study, METRICS};
 
 fn sig(v: f64) -> String {
     if v.is_finite() {
@@ -282,6 +282,15 @@ fn residual_figures(
     Ok(())
 }
 
+/// A stage's section heading (its `title`, else `fallback`) and its `text`.
+fn stage_header(r: &mut HtmlReport, st: &Stage, fallback: impl FnOnce() -> String) {
+    r.section(st.title.clone().unwrap_or_else(fallback));
+    if let Some(t) = &st.text {
+        r.paragraph(t.clone());
+    }
+}
+
+/// A fit stage: summary, parameters, residuals per run, then the figures.
 fn fit_section(
     r: &mut HtmlReport,
     st: &Stage,
@@ -289,52 +298,35 @@ fn fit_section(
     profiled: bool,
     diag_note: Option<String>,
 ) -> Result<()> {
+    let ds = &f.ds;
+    stage_header(r, st, || {
+        format!("Stage {}: fit of {}", st.id, ds.meta.name)
+    });
+    r.key_values(fit_summary(st, f));
+    if let Some(n) = diag_note {
+        r.paragraph(n);
+    }
+    fit_parameters(r, f, profiled);
+    r.subsection("Residuals per run");
+    r.table(rms_table(f));
+    for w in &f.fit.warnings {
+        r.note(w.clone());
+    }
+    fit_figures(r, st, f)
+}
+
+/// The key-value summary of a fit: data, model, cost, solver, information criteria and any
+/// thinning.
+fn fit_summary(st: &Stage, f: &FitOutcome) -> Vec<(String, String)> {
     let res = &f.fit.result;
     let ds = &f.ds;
-    r.section(
-        st.title
-            .clone()
-            .unwrap_or_else(|| format!("Stage {}: fit of {}", st.id, ds.meta.name)),
-    );
-    if let Some(t) = &st.text {
-        r.paragraph(t.clone());
-    }
-    let held: Vec<&str> = f
-        .fit
-        .runs
-        .iter()
-        .filter(|(_, r)| !r.training)
-        .map(|(id, _)| id.as_str())
-        .collect();
     let mut kv: Vec<(String, String)> = vec![
         ("dataset".into(), dataset_line(ds, &st.dataset_key)),
         ("device".into(), ds.device.kind.to_string()),
-        (
-            "runs".into(),
-            format!(
-                "{} training of {}{}",
-                f.fit.training.len(),
-                ds.runs.len(),
-                if held.is_empty() {
-                    String::new()
-                } else {
-                    format!("; held out: {}", held.join(", "))
-                }
-            ),
-        ),
+        ("runs".into(), fit_runs_text(f)),
         ("effects".into(), effects_text(&f.fit.effects)),
         ("free parameters".into(), res.free.join(", ")),
-        (
-            "fixed".into(),
-            if f.fixed.is_empty() {
-                "none beyond defaults and [device]".into()
-            } else {
-                let mut srcs: Vec<&str> = f.fixed_from.values().map(|s| s.as_str()).collect();
-                srcs.sort_unstable();
-                srcs.dedup();
-                format!("{} parameters from {}", f.fixed.len(), srcs.join(", "))
-            },
-        ),
+        ("fixed".into(), fit_fixed_text(f)),
         (
             "cost".into(),
             format!(
@@ -345,25 +337,7 @@ fn fit_section(
                 sig(res.s2)
             ),
         ),
-        (
-            "solver".into(),
-            format!(
-                "{} after {} iterations ({} residual evaluations){}",
-                if res.converged { "converged" } else { "NOT converged" },
-                res.iterations,
-                res.evaluations,
-                match &res.multistart {
-                    Some(m) => format!(
-                        "; multi-start {} starts, {} converged, {} distinct minima, {} within the threshold of the best",
-                        m.n_starts,
-                        m.n_converged,
-                        m.clusters.len(),
-                        m.n_equivalent
-                    ),
-                    None => "; one local fit from the start values".into(),
-                }
-            ),
-        ),
+        ("solver".into(), fit_solver_text(f)),
         (
             "information criteria".into(),
             format!(
@@ -374,33 +348,90 @@ fn fit_section(
             ),
         ),
     ];
-    if !f.thinned.is_empty() {
-        let mut by: BTreeMap<usize, Vec<&str>> = BTreeMap::new();
-        for (id, k) in &f.thinned {
-            by.entry(*k).or_default().push(id);
+    if let Some(rows) = fit_thinned_text(st, f) {
+        kv.push(("rows".into(), rows));
+    }
+    kv
+}
+
+fn fit_runs_text(f: &FitOutcome) -> String {
+    let held: Vec<&str> = f
+        .fit
+        .runs
+        .iter()
+        .filter(|(_, r)| !r.training)
+        .map(|(id, _)| id.as_str())
+        .collect();
+    format!(
+        "{} training of {}{}",
+        f.fit.training.len(),
+        f.ds.runs.len(),
+        if held.is_empty() {
+            String::new()
+        } else {
+            format!("; held out: {}", held.join(", "))
         }
-        let parts: Vec<String> = by
-            .iter()
-            .map(|(k, ids)| format!("every {k}th row of {}", ids.join(", ")))
-            .collect();
-        kv.push((
-            "rows".into(),
-            format!(
-                "thinned to at most {} per run: {}",
-                st.max_rows,
-                parts.join("; ")
+    )
+}
+
+fn fit_fixed_text(f: &FitOutcome) -> String {
+    if f.fixed.is_empty() {
+        "none beyond defaults and [device]".into()
+    } else {
+        let mut srcs: Vec<&str> = f.fixed_from.values().map(|s| s.as_str()).collect();
+        srcs.sort_unstable();
+        srcs.dedup();
+        format!("{} parameters from {}", f.fixed.len(), srcs.join(", "))
+    }
+}
+
+fn fit_solver_text(f: &FitOutcome) -> String {
+    let res = &f.fit.result;
+    format!(
+        "{} after {} iterations ({} residual evaluations){}",
+        if res.converged { "converged" } else { "NOT converged" },
+        res.iterations,
+        res.evaluations,
+        match &res.multistart {
+            Some(m) => format!(
+                "; multi-start {} starts, {} converged, {} distinct minima, {} within the threshold of the best",
+                m.n_starts,
+                m.n_converged,
+                m.clusters.len(),
+                m.n_equivalent
             ),
-        ));
+            None => "; one local fit from the start values".into(),
+        }
+    )
+}
+
+/// Which runs were thinned to `max_rows`, grouped by step; `None` when none was.
+fn fit_thinned_text(st: &Stage, f: &FitOutcome) -> Option<String> {
+    if f.thinned.is_empty() {
+        return None;
     }
-    r.key_values(kv);
-    if let Some(n) = diag_note {
-        r.paragraph(n);
+    let mut by: BTreeMap<usize, Vec<&str>> = BTreeMap::new();
+    for (id, k) in &f.thinned {
+        by.entry(*k).or_default().push(id);
     }
+    let parts: Vec<String> = by
+        .iter()
+        .map(|(k, ids)| format!("every {k}th row of {}", ids.join(", ")))
+        .collect();
+    Some(format!(
+        "thinned to at most {} per run: {}",
+        st.max_rows,
+        parts.join("; ")
+    ))
+}
+
+/// The estimates (with profile or Wald intervals) and the parameters fixed in the stage.
+fn fit_parameters(r: &mut HtmlReport, f: &FitOutcome, profiled: bool) {
     r.subsection("Parameters");
     if profiled {
         r.paragraph(format!(
             "Estimates with standard errors (Gauss-Newton covariance widened for autocorrelated residuals) and profile-likelihood 95 % intervals (cost threshold {}). Flagged rows: at a bound (no standard error), not identifiable, or an interval open on one side.",
-            sig(res.profile_threshold)
+            sig(f.fit.result.profile_threshold)
         ));
     } else {
         r.paragraph("Estimates with standard errors (Gauss-Newton covariance widened for autocorrelated residuals); profiles were not computed for this stage, so the 95 % intervals are Wald intervals, value ± 1.96 s.e.");
@@ -409,11 +440,12 @@ fn fit_section(
     if !f.fixed.is_empty() {
         r.table(fixed_table(&f.fixed, &f.fixed_from));
     }
-    r.subsection("Residuals per run");
-    r.table(rms_table(f));
-    for w in &f.fit.warnings {
-        r.note(w.clone());
-    }
+}
+
+/// The data figures of a fit, then its residual, correlation and profile figures.
+fn fit_figures(r: &mut HtmlReport, st: &Stage, f: &FitOutcome) -> Result<()> {
+    let res = &f.fit.result;
+    let ds = &f.ds;
     let v = view(
         ds,
         f.preds.iter().map(|p| p.as_ref()).collect(),
@@ -512,16 +544,13 @@ fn reference_rows(st: &Stage, s: &SimOutcome) -> Vec<RefRow> {
         .collect()
 }
 
+/// A simulate stage: summary, lift metrics, the reference comparison, misfit, then the
+/// figures.
 fn simulate_section(r: &mut HtmlReport, st: &Stage, s: &SimOutcome) -> Result<()> {
     let ds = &s.ds;
-    r.section(
-        st.title
-            .clone()
-            .unwrap_or_else(|| format!("Stage {}: simulation of {}", st.id, ds.meta.name)),
-    );
-    if let Some(t) = &st.text {
-        r.paragraph(t.clone());
-    }
+    stage_header(r, st, || {
+        format!("Stage {}: simulation of {}", st.id, ds.meta.name)
+    });
     r.key_values([
         ("dataset".to_string(), dataset_line(ds, &st.dataset_key)),
         ("device".into(), ds.device.kind.to_string()),
@@ -543,104 +572,13 @@ fn simulate_section(r: &mut HtmlReport, st: &Stage, s: &SimOutcome) -> Result<()
         r.table(fixed_table(&s.fixed, &s.fixed_from));
     }
     if s.metrics.iter().any(|m| m.is_some()) {
-        let mut t = Table::new(&[
-            "run",
-            "opening delay [ms]",
-            "opening time [ms]",
-            "closing time [ms]",
-            "seating velocity [m/s]",
-            "max lift [mm]",
-            "angle-cross-section [deg mm]",
-            "engine speed [rpm]",
-        ])
-        .with_caption("Lift metrics of the simulated runs (MODEL.md 3.3; definitions in crates/ehva-sim/src/metrics.rs)");
-        for ((run, m), rpm) in ds.runs.iter().zip(&s.metrics).zip(&s.rpm) {
-            let Some(m) = m else { continue };
-            let c = |v: Option<f64>, k: f64| match v {
-                Some(x) => Cell::number(x * k),
-                None => Cell::text("-").numeric(),
-            };
-            t.rows.push(vec![
-                Cell::code(&run.id),
-                c(m.opening_delay_s, 1e3),
-                c(m.opening_time_s, 1e3),
-                c(m.closing_time_s, 1e3),
-                c(m.seating_velocity_m_s, 1.0),
-                c(m.max_lift_m, 1e3),
-                c(m.angle_cross_section_deg_mm, 1.0),
-                c(*rpm, 1.0),
-            ]);
-        }
-        r.table(t);
+        r.table(metrics_table(s));
     }
     if let Some(rf) = &st.reference {
-        let unit = METRICS
-            .iter()
-            .find(|m| m.0 == rf.metric)
-            .map(|m| m.1)
-            .unwrap_or("");
-        let rows = reference_rows(st, s);
-        let mut headers = vec![
-            "run".to_string(),
-            format!("simulated [{unit}]"),
-            format!("reference [{unit}]"),
-            "deviation".to_string(),
-        ];
-        if let Some(b) = &rf.ratio_to {
-            headers.push(format!("simulated / {b}"));
-            headers.push(format!("reference / {b}"));
-            headers.push("ratio deviation".into());
-        }
-        let mut t = Table {
-            caption: format!("{} against {}", rf.metric, rf.source),
-            headers,
-            rows: Vec::new(),
-        };
-        for (id, simv, refv, dev, sr, rr) in rows {
-            let pct = |x: Option<f64>| match x {
-                Some(d) => Cell::text(format!("{:+.1} %", 100.0 * d)).numeric(),
-                None => Cell::text("-").numeric(),
-            };
-            let mut row = vec![
-                Cell::code(id),
-                simv.map(|x| Cell::text(format!("{x:.2}")).numeric())
-                    .unwrap_or_else(|| Cell::text("-")),
-                Cell::text(format!("{refv:.2}")).numeric(),
-                pct(dev),
-            ];
-            if rf.ratio_to.is_some() {
-                row.push(
-                    sr.map(|x| Cell::text(format!("{x:.4}")).numeric())
-                        .unwrap_or_else(|| Cell::text("-")),
-                );
-                row.push(
-                    rr.map(|x| Cell::text(format!("{x:.4}")).numeric())
-                        .unwrap_or_else(|| Cell::text("-")),
-                );
-                row.push(pct(match (sr, rr) {
-                    (Some(a), Some(b)) => Some(a / b - 1.0),
-                    _ => None,
-                }));
-            }
-            t.rows.push(row);
-        }
-        r.table(t);
+        r.table(reference_table(st, rf, s));
     }
     if !s.rms.is_empty() {
-        let mut t = Table::new(&["run", "channel", "RMS (model − data)", "unit"])
-            .with_caption("Misfit of the simulation against the measured channels");
-        for (id, chans) in &s.rms {
-            for (ch, v) in chans {
-                let (u, k) = channel_unit(ch);
-                t.rows.push(vec![
-                    Cell::code(id),
-                    Cell::code(ch),
-                    Cell::number(v * k),
-                    Cell::text(u),
-                ]);
-            }
-        }
-        r.table(t);
+        r.table(sim_rms_table(s));
     }
     let v = view(ds, s.preds.iter().map(Some).collect(), s.model.effects, st);
     data_figures(r, st, &v, &ds.meta.name)?;
@@ -649,6 +587,111 @@ fn simulate_section(r: &mut HtmlReport, st: &Stage, s: &SimOutcome) -> Result<()
         residual_figures(r, st, recs, "simulation")?;
     }
     Ok(())
+}
+
+/// The columns of the lift-metrics table, in the order of its rows.
+const METRIC_COLUMNS: [&str; 8] = [
+    "run",
+    "opening delay [ms]",
+    "opening time [ms]",
+    "closing time [ms]",
+    "seating velocity [m/s]",
+    "max lift [mm]",
+    "angle-cross-section [deg mm]",
+    "engine speed [rpm]",
+];
+
+/// Lift metrics of the simulated runs that have them.
+fn metrics_table(s: &SimOutcome) -> Table {
+    let mut t = Table::new(&METRIC_COLUMNS).with_caption("Lift metrics of the simulated runs (MODEL.md 3.3; definitions in crates/ehva-sim/src/metrics.rs)");
+    for ((run, m), rpm) in s.ds.runs.iter().zip(&s.metrics).zip(&s.rpm) {
+        let Some(m) = m else { continue };
+        let c = |v: Option<f64>, k: f64| match v {
+            Some(x) => Cell::number(x * k),
+            None => Cell::text("-").numeric(),
+        };
+        t.rows.push(vec![
+            Cell::code(&run.id),
+            c(m.opening_delay_s, 1e3),
+            c(m.opening_time_s, 1e3),
+            c(m.closing_time_s, 1e3),
+            c(m.seating_velocity_m_s, 1.0),
+            c(m.max_lift_m, 1e3),
+            c(m.angle_cross_section_deg_mm, 1.0),
+            c(*rpm, 1.0),
+        ]);
+    }
+    t
+}
+
+/// The simulated metric against the stage's reference values, and their ratios to the
+/// `ratio_to` run where given.
+fn reference_table(st: &Stage, rf: &Reference, s: &SimOutcome) -> Table {
+    let unit = METRICS
+        .iter()
+        .find(|m| m.0 == rf.metric)
+        .map(|m| m.1)
+        .unwrap_or("");
+    let mut headers = vec![
+        "run".to_string(),
+        format!("simulated [{unit}]"),
+        format!("reference [{unit}]"),
+        "deviation".to_string(),
+    ];
+    if let Some(b) = &rf.ratio_to {
+        headers.push(format!("simulated / {b}"));
+        headers.push(format!("reference / {b}"));
+        headers.push("ratio deviation".into());
+    }
+    let mut t = Table {
+        caption: format!("{} against {}", rf.metric, rf.source),
+        headers,
+        rows: Vec::new(),
+    };
+    let pct = |x: Option<f64>| match x {
+        Some(d) => Cell::text(format!("{:+.1} %", 100.0 * d)).numeric(),
+        None => Cell::text("-").numeric(),
+    };
+    let fixed = |x: Option<f64>, digits: usize| {
+        x.map(|x| Cell::text(format!("{x:.digits$}")).numeric())
+            .unwrap_or_else(|| Cell::text("-"))
+    };
+    for (id, simv, refv, dev, sr, rr) in reference_rows(st, s) {
+        let mut row = vec![
+            Cell::code(id),
+            fixed(simv, 2),
+            Cell::text(format!("{refv:.2}")).numeric(),
+            pct(dev),
+        ];
+        if rf.ratio_to.is_some() {
+            row.push(fixed(sr, 4));
+            row.push(fixed(rr, 4));
+            row.push(pct(match (sr, rr) {
+                (Some(a), Some(b)) => Some(a / b - 1.0),
+                _ => None,
+            }));
+        }
+        t.rows.push(row);
+    }
+    t
+}
+
+/// RMS of the simulation against each measured channel.
+fn sim_rms_table(s: &SimOutcome) -> Table {
+    let mut t = Table::new(&["run", "channel", "RMS (model − data)", "unit"])
+        .with_caption("Misfit of the simulation against the measured channels");
+    for (id, chans) in &s.rms {
+        for (ch, v) in chans {
+            let (u, k) = channel_unit(ch);
+            t.rows.push(vec![
+                Cell::code(id),
+                Cell::code(ch),
+                Cell::number(v * k),
+                Cell::text(u),
+            ]);
+        }
+    }
+    t
 }
 
 fn sim_records(s: &SimOutcome) -> BTreeMap<String, figs::Records> {
@@ -764,24 +807,47 @@ fn diagnosis_backward_and_limits(r: &mut HtmlReport, d: &Diagnosis) {
     }
 }
 
+/// A diagnose stage: verdict and summary, the baseline's misfit, each forward step, the
+/// backward elimination and detectability, ambiguities, the final model, then the figures.
 fn diagnose_section(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<()> {
     let d: &Diagnosis = &o.diagnosis;
     let ds = &o.ds;
-    r.section(
-        st.title
-            .clone()
-            .unwrap_or_else(|| format!("Stage {}: diagnosis of {}", st.id, ds.meta.name)),
-    );
-    if let Some(t) = &st.text {
-        r.paragraph(t.clone());
-    }
+    stage_header(r, st, || {
+        format!("Stage {}: diagnosis of {}", st.id, ds.meta.name)
+    });
     r.note(format!("Verdict: {}", d.verdict));
     if let Some(b) = &d.detection_bound {
         r.paragraph(format!("Bound: {b}."));
     }
+    r.key_values(diagnosis_summary(st, o));
+    if !o.fixed.is_empty() {
+        r.table(fixed_table(&o.fixed, &o.fixed_from));
+    }
+    r.subsection("What the baseline gets wrong");
+    r.table(baseline_table(d));
+    for step in &d.steps {
+        diagnosis_step(r, st, d, step, &ds.meta.name)?;
+    }
+    diagnosis_backward_and_limits(r, d);
+    diagnosis_ambiguities(r, d);
+    diagnosis_final_model(r, d);
+    diagnosis_figures(r, st, o)?;
+    if !d.not_screened.is_empty() {
+        r.paragraph("Not screened:");
+        r.list(d.not_screened.iter().map(|(e, why)| format!("{e}: {why}")));
+    }
+    for w in &d.warnings {
+        r.note(w.clone());
+    }
+    Ok(())
+}
+
+/// The key-value summary of a diagnosis: selection, ambiguity, gain and decision rules.
+fn diagnosis_summary(st: &Stage, o: &DiagOutcome) -> [(String, String); 8] {
+    let d = &o.diagnosis;
     let g = &d.gain;
-    r.key_values([
-        ("dataset".to_string(), dataset_line(ds, &st.dataset_key)),
+    [
+        ("dataset".to_string(), dataset_line(&o.ds, &st.dataset_key)),
         ("device".into(), d.kind.clone()),
         (
             "selected effects".into(),
@@ -822,11 +888,11 @@ fn diagnose_section(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<(
                 d.settings.alpha
             ),
         ),
-    ]);
-    if !o.fixed.is_empty() {
-        r.table(fixed_table(&o.fixed, &o.fixed_from));
-    }
-    r.subsection("What the baseline gets wrong");
+    ]
+}
+
+/// The baseline's residuals per run and channel.
+fn baseline_table(d: &Diagnosis) -> Table {
     let mut t = Table::new(&[
         "run/channel",
         "RMS",
@@ -863,64 +929,81 @@ fn diagnose_section(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<(
             ]);
         }
     }
-    r.table(t);
-    for step in &d.steps {
-        r.subsection(format!(
-            "Step {}: candidates against {}",
-            step.index,
-            if step.model.is_empty() {
-                "the baseline".to_string()
-            } else {
-                format!("baseline + {}", step.model.join(" + "))
-            }
-        ));
-        r.paragraph(format!(
-            "{} candidates screened; per-test level {:.1e}.",
-            step.screened, step.level
-        ));
-        let mut t = Table::new(&[
-            "effect",
-            "refitted",
-            "LR",
-            "LRT p",
-            "ΔAIC",
-            "ΔBIC",
-            "held-out gain",
-            "decision",
-        ]);
-        for c in &step.candidates {
-            let num = |v: Option<f64>, f: &dyn Fn(f64) -> String| match v {
-                Some(x) => Cell::text(f(x)).numeric(),
-                None => Cell::text("-").numeric(),
-            };
-            t.rows.push(vec![
-                Cell::code(&c.effect).warn(c.selected),
-                Cell::text(if c.refitted { "yes" } else { "no" }),
-                num(c.lr, &|x| format!("{x:.1}")),
-                num(c.lrt_p, &ehva_diagnosis::report::format_p),
-                num(c.delta_aic, &|x| format!("{x:.1}")),
-                num(c.delta_bic, &|x| format!("{x:.1}")),
-                num(c.heldout_gain, &|x| format!("{:+.1} %", 100.0 * x)),
-                Cell::text(&c.note),
-            ]);
+    t
+}
+
+/// One forward step: its candidates, the decision and the candidate-ranking figure.
+fn diagnosis_step(
+    r: &mut HtmlReport,
+    st: &Stage,
+    d: &Diagnosis,
+    step: &Step,
+    dsname: &str,
+) -> Result<()> {
+    r.subsection(format!(
+        "Step {}: candidates against {}",
+        step.index,
+        if step.model.is_empty() {
+            "the baseline".to_string()
+        } else {
+            format!("baseline + {}", step.model.join(" + "))
         }
-        r.table(t);
-        r.paragraph(format!("Decision: {}", step.decision));
-        if st.figures.contains(&FigureKind::CandidateRanking) {
-            if let Some(svg) = figs::candidate_ranking(
-                d,
-                step.index,
-                &format!("Candidate effects, step {} ({})", step.index, ds.meta.name),
-            )? {
-                r.figure(
-                    &format!("{}-candidates-step{}", st.id, step.index),
-                    "Candidate ranking: bars are the AIC gain of adding each effect to the current model (refitted candidates; screened-out ones are not scored). Selected in blue; the dashed line is ΔAIC = 0.",
-                    svg,
-                )?;
-            }
+    ));
+    r.paragraph(format!(
+        "{} candidates screened; per-test level {:.1e}.",
+        step.screened, step.level
+    ));
+    r.table(candidates_table(step));
+    r.paragraph(format!("Decision: {}", step.decision));
+    if st.figures.contains(&FigureKind::CandidateRanking) {
+        if let Some(svg) = figs::candidate_ranking(
+            d,
+            step.index,
+            &format!("Candidate effects, step {} ({dsname})", step.index),
+        )? {
+            r.figure(
+                &format!("{}-candidates-step{}", st.id, step.index),
+                "Candidate ranking: bars are the AIC gain of adding each effect to the current model (refitted candidates; screened-out ones are not scored). Selected in blue; the dashed line is ΔAIC = 0.",
+                svg,
+            )?;
         }
     }
-    diagnosis_backward_and_limits(r, d);
+    Ok(())
+}
+
+/// The candidates of one forward step against the decision rules.
+fn candidates_table(step: &Step) -> Table {
+    let mut t = Table::new(&[
+        "effect",
+        "refitted",
+        "LR",
+        "LRT p",
+        "ΔAIC",
+        "ΔBIC",
+        "held-out gain",
+        "decision",
+    ]);
+    for c in &step.candidates {
+        let num = |v: Option<f64>, f: &dyn Fn(f64) -> String| match v {
+            Some(x) => Cell::text(f(x)).numeric(),
+            None => Cell::text("-").numeric(),
+        };
+        t.rows.push(vec![
+            Cell::code(&c.effect).warn(c.selected),
+            Cell::text(if c.refitted { "yes" } else { "no" }),
+            num(c.lr, &|x| format!("{x:.1}")),
+            num(c.lrt_p, &ehva_diagnosis::report::format_p),
+            num(c.delta_aic, &|x| format!("{x:.1}")),
+            num(c.delta_bic, &|x| format!("{x:.1}")),
+            num(c.heldout_gain, &|x| format!("{:+.1} %", 100.0 * x)),
+            Cell::text(&c.note),
+        ]);
+    }
+    t
+}
+
+/// Effects the data cannot tell apart, each with the experiments that would separate them.
+fn diagnosis_ambiguities(r: &mut HtmlReport, d: &Diagnosis) {
     for a in &d.ambiguities {
         let items: Vec<String> = a
             .separating_experiment
@@ -934,6 +1017,10 @@ fn diagnose_section(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<(
         ));
         r.list(items);
     }
+}
+
+/// The final model's estimates, how the baseline estimates moved, and the RMS of both.
+fn diagnosis_final_model(r: &mut HtmlReport, d: &Diagnosis) {
     r.subsection("Final model");
     r.paragraph(format!(
         "Effects: {}. Estimates with standard errors; 95 % intervals from profiles where computed, else Wald (value ± 1.96 s.e.).",
@@ -955,26 +1042,37 @@ fn diagnose_section(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<(
         }
         r.table(t);
     }
+    r.table(gain_table(d));
+}
+
+/// Training and held-out RMS of the baseline and the final model per run and channel.
+fn gain_table(d: &Diagnosis) -> Table {
     let mut t = Table::new(&["run/channel", "training RMS baseline", "training RMS final", "held-out RMS baseline", "held-out RMS final", "unit"])
         .with_caption("Baseline against the extended model: RMS per run and channel (every row; held out = the run predicted by the model refitted without it)");
-    for (id, chans) in &g.runs {
+    let scaled = |v: Option<f64>, k: f64| {
+        v.map(|v| Cell::number(v * k))
+            .unwrap_or_else(|| Cell::text("-").numeric())
+    };
+    for (id, chans) in &d.gain.runs {
         for (ch, c) in chans {
             let (u, k) = channel_unit(ch);
             t.rows.push(vec![
                 Cell::code(format!("{id}/{ch}")),
                 Cell::number(c.train_rms_baseline * k),
                 Cell::number(c.train_rms_final * k),
-                c.heldout_rms_baseline
-                    .map(|v| Cell::number(v * k))
-                    .unwrap_or_else(|| Cell::text("-").numeric()),
-                c.heldout_rms_final
-                    .map(|v| Cell::number(v * k))
-                    .unwrap_or_else(|| Cell::text("-").numeric()),
+                scaled(c.heldout_rms_baseline, k),
+                scaled(c.heldout_rms_final, k),
                 Cell::text(u),
             ]);
         }
     }
-    r.table(t);
+    t
+}
+
+/// Baseline against extended model, residuals of the final model, then the data figures.
+fn diagnosis_figures(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<()> {
+    let d = &o.diagnosis;
+    let ds = &o.ds;
     if st.figures.contains(&FigureKind::BaselineVsExtended) {
         for (run, ch) in figs::comparison_pairs(d, 2) {
             if let Some(svg) = figs::baseline_vs_extended(
@@ -1009,15 +1107,7 @@ fn diagnose_section(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<(
         o.effects,
         st,
     );
-    data_figures(r, st, &v, &ds.meta.name)?;
-    if !d.not_screened.is_empty() {
-        r.paragraph("Not screened:");
-        r.list(d.not_screened.iter().map(|(e, why)| format!("{e}: {why}")));
-    }
-    for w in &d.warnings {
-        r.note(w.clone());
-    }
-    Ok(())
+    data_figures(r, st, &v, &ds.meta.name)
 }
 
 fn gate_section(r: &mut HtmlReport, study: &Study, gate: &[GateResult], block: &str) {

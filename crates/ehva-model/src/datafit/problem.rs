@@ -1,0 +1,641 @@
+//! The one least-squares problem of a dataset, shared by `ehva fit` and `ehva diagnose`.
+//!
+//! Two halves:
+//! * [`ProblemData`]: the dataset prepared for fitting, built once: the base model, the
+//!   fitting copies of the runs, the weights (fixed from the full-resolution data), the effects
+//!   each run can carry, and the parameter mapping. It lays out the residuals of any subset of
+//!   runs ([`ProblemData::layout`]) and evaluates any model (effects + free parameters) on it.
+//! * [`DatasetProblem`]: one model on one layout, the [`Problem`] the solver core minimises.
+//!   It borrows its data (a diagnosis compares hundreds of models on one dataset) or owns it
+//!   (a fit, [`DatasetProblem::new`]).
+//!
+//! **Residuals**: for every run of the layout and every channel the model predicts and the
+//! run's fitting copy measures ([`crate::runmodel::fitted_channels`]), every row with a finite
+//! measurement gives `r = (model - data) / sigma_{run,channel}`, in layout order (runs as
+//! given, channels in [`crate::runmodel::model_channels`] order). Blocks are run x channel
+//! (`run/channel`), the unit of the effective-sample-size correction ([`Layout::n_eff`]).
+//!
+//! **Parameters** ([`params_at`]): the base model's parameters, the shared free values (in
+//! parameter-set order), the run's own settings (`spring_preload_N`, `[run.params]`), then the
+//! run's per-run free values (`symbol@run`). The initial-pressure nuisance `pA0@run`
+//! ([`INITIAL_PRESSURE`]) is no model parameter: it starts the run's simulation.
+//!
+//! **Where a fit and a diagnosis differ** ([`ProblemOptions`], [`ProblemOptions::FIT`] and
+//! [`ProblemOptions::diagnosis`]); each option reproduces one path's arithmetic exactly:
+//! * *Decimation* (`max_rows`): a static run longer than `max_rows` is fitted on every `k`-th
+//!   row (`k = ceil(rows / max_rows)`), the rows taken as the run's own sequence (hysteresis
+//!   and sensor lag follow the subsampled order; both are rate-independent or slow against the
+//!   sweep). Lift traces are never decimated (their input steps would smear). The weights come
+//!   from every row all the same.
+//! * *Settled initial pressure* (`settle_initial_pressure`): the fitting copy of a lift trace
+//!   carries the rest mean of `pA_Pa` ([`crate::runmodel::initial_chamber_pressure`]) in its
+//!   first row, and every simulation starts from the first finite `pA_Pa` sample of the copy
+//!   it runs on (unless a nuisance `pA0@run` gives it), so that the first row, the nuisance
+//!   start ([`ProblemData::initial_pressure_specs`]) and the held-out reset all read one
+//!   value. Without it the simulation reads the run itself
+//!   ([`crate::runmodel::predict`]). On a lift trace both start from the same value (the rest
+//!   mean, or the first finite sample with fewer than 3 at rest); the residuals compare with
+//!   the recorded data either way.
+//! * *Per-run effects* (`per_run_effects`): each run carries only the effects that can act
+//!   on it ([`runmodel::effect_applies_to_run`]: e.g. `sensor_lag` needs `t_s` on a static
+//!   run), instead of the dataset refusing the effect; without it every run carries the
+//!   model's effects.
+
+use std::borrow::Cow;
+use std::ops::Range;
+
+use ehva_data::{Column, Dataset, Run, Table, TestKind};
+use ehva_estimate::error::EvalError;
+use ehva_estimate::params::{ParamSet, ParamSpec};
+use ehva_estimate::problem::{Block, Problem};
+use ehva_estimate::stats::{effective_sample_size, lag1_autocorrelation};
+use ehva_sim::{Effect, EffectSet, Params};
+use rayon::prelude::*;
+
+use super::{SetupError, Weights};
+use crate::runmodel::{
+    self, fitted_channels, predict_from, run_params, Model, ModelError, Prediction,
+};
+
+/// Symbol of the per-run initial chamber pressure nuisance parameter (`pA0@run`).
+pub const INITIAL_PRESSURE: &str = "pA0";
+
+/// How the fitting copies and the per-run models are made (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ProblemOptions {
+    /// Static runs longer than this are fitted on every `k`-th row; `None`: every row.
+    pub max_rows: Option<usize>,
+    /// Lift traces start from the rest mean written into the fitting copy's first row.
+    pub settle_initial_pressure: bool,
+    /// Each run carries only the effects that can act on it.
+    pub per_run_effects: bool,
+}
+
+impl ProblemOptions {
+    /// `ehva fit`: every row, the simulation reads each run itself, every run carries the
+    /// model's effects.
+    pub const FIT: ProblemOptions = ProblemOptions {
+        max_rows: None,
+        settle_initial_pressure: false,
+        per_run_effects: false,
+    };
+
+    /// `ehva diagnose`: static runs decimated to at most about `max_rows` rows, settled initial
+    /// pressures, per-run effects.
+    pub fn diagnosis(max_rows: usize) -> Self {
+        ProblemOptions {
+            max_rows: Some(max_rows),
+            settle_initial_pressure: true,
+            per_run_effects: true,
+        }
+    }
+}
+
+/// One run's channel in a residual vector.
+#[derive(Debug, Clone)]
+pub struct Slot {
+    pub channel: &'static str,
+    /// Rows of the run's fitting copy with a finite measurement.
+    pub rows: Vec<usize>,
+    /// The recorded data at `rows`.
+    pub y: Vec<f64>,
+    pub sigma: f64,
+}
+
+/// The residual layout of a set of runs: which rows of which channels, where.
+#[derive(Debug, Clone)]
+pub struct Layout {
+    /// Dataset indices, in layout order.
+    pub runs: Vec<usize>,
+    /// Per run: its channels.
+    pub slots: Vec<Vec<Slot>>,
+    /// Per run: where its residuals start.
+    pub starts: Vec<usize>,
+    pub n: usize,
+    /// One per non-empty slot, named `run/channel`.
+    pub blocks: Vec<Block>,
+}
+
+impl Layout {
+    /// Total AR(1) effective sample size of `r` over the blocks (residuals outside every block
+    /// count as independent).
+    pub fn n_eff(&self, r: &[f64]) -> f64 {
+        let mut covered = 0;
+        let mut total = 0.0;
+        for b in &self.blocks {
+            let x = &r[b.range.clone()];
+            covered += x.len();
+            total += effective_sample_size(x.len(), lag1_autocorrelation(x));
+        }
+        total + (r.len() - covered) as f64
+    }
+}
+
+/// Why a run cannot be laid out (all bad input).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LayoutError {
+    #[error("run `{run}`: no measured channel the model predicts (a {test} run needs {needs})")]
+    NoChannel {
+        run: String,
+        test: String,
+        needs: String,
+    },
+    #[error("run `{run}`: no weight for channel `{channel}`")]
+    NoWeight { run: String, channel: String },
+    #[error("run `{run}`: channel `{channel}`: sigma {sigma} is not positive")]
+    BadSigma {
+        run: String,
+        channel: String,
+        sigma: f64,
+    },
+}
+
+impl LayoutError {
+    /// The run it names.
+    pub fn run(&self) -> &str {
+        match self {
+            LayoutError::NoChannel { run, .. }
+            | LayoutError::NoWeight { run, .. }
+            | LayoutError::BadSigma { run, .. } => run,
+        }
+    }
+}
+
+impl From<LayoutError> for SetupError {
+    fn from(e: LayoutError) -> Self {
+        let run = e.run().to_string();
+        let reason = match e {
+            LayoutError::NoChannel { test, needs, .. } => {
+                format!("no measured channel the model predicts (a {test} run needs {needs})")
+            }
+            LayoutError::NoWeight { channel, .. } => format!("no weight for channel `{channel}`"),
+            LayoutError::BadSigma { channel, sigma, .. } => {
+                format!("channel `{channel}`: sigma {sigma} is not positive")
+            }
+        };
+        SetupError::Run { run, reason }
+    }
+}
+
+/// The dataset prepared for fitting (see the module docs).
+#[derive(Debug, Clone)]
+pub struct ProblemData<'a> {
+    pub ds: &'a Dataset,
+    /// The model every run starts from: parameters (defaults, `[device]`, parameter files),
+    /// the effects always on, the servovalve level and the integrator settings.
+    pub base: Model,
+    /// Fitting copies of the runs, in dataset order (borrowed where nothing changed).
+    pub fit_runs: Vec<Cow<'a, Run>>,
+    /// Decimation factor per run (1 = every row).
+    pub decimation: Vec<usize>,
+    pub weights: Weights,
+    /// Effects each run can carry (every effect without [`ProblemOptions::per_run_effects`]).
+    pub run_ok: Vec<EffectSet>,
+    /// Lift runs with a settled initial pressure: samples at rest averaged into its first
+    /// row (0 otherwise).
+    pub rest_rows: Vec<usize>,
+    pub options: ProblemOptions,
+}
+
+/// Every `k`-th row of `run` (the run itself for `k <= 1`).
+fn decimate(run: &Run, k: usize) -> Cow<'_, Run> {
+    if k <= 1 {
+        return Cow::Borrowed(run);
+    }
+    let mut out = run.clone();
+    let cols = run
+        .table
+        .columns
+        .iter()
+        .map(|c| {
+            let mut nc = Column::new(
+                c.name.clone(),
+                c.values.iter().step_by(k).copied().collect(),
+            );
+            nc.source_name = c.source_name.clone();
+            nc
+        })
+        .collect();
+    out.table = Table { columns: cols };
+    Cow::Owned(out)
+}
+
+/// Writes the initial chamber pressure of a lift run's simulation into the first row of its
+/// fitting copy ([`runmodel::initial_chamber_pressure`]: the rest mean). Returns the number of
+/// samples averaged (0 without `pA_Pa`).
+fn settle_initial_pressure(run: &mut Cow<'_, Run>) -> usize {
+    let Some((v, n)) = runmodel::initial_chamber_pressure(run) else {
+        return 0;
+    };
+    if n > 1 {
+        if let Some(col) = run
+            .to_mut()
+            .table
+            .columns
+            .iter_mut()
+            .find(|c| c.name == "pA_Pa")
+        {
+            col.values[0] = v;
+        }
+    }
+    n
+}
+
+/// The parameters `run` sees at the free values `theta` of `set`, from `base`: the shared
+/// free values, the run's own settings, then its per-run free values (module docs).
+pub fn params_at(
+    base: &Params,
+    run: &Run,
+    set: &ParamSet,
+    theta: &[f64],
+) -> Result<Params, ModelError> {
+    let sim = |source| ModelError::Sim {
+        run: run.id.clone(),
+        source,
+    };
+    let mut p = base.clone();
+    for (spec, &v) in set.free_specs().zip(theta) {
+        if spec.group.is_none() && spec.symbol != INITIAL_PRESSURE {
+            p.set(&spec.symbol, v).map_err(sim)?;
+        }
+    }
+    let mut q = run_params(&p, run)?;
+    for (spec, &v) in set.free_specs().zip(theta) {
+        if spec.group.as_deref() == Some(run.id.as_str()) && spec.symbol != INITIAL_PRESSURE {
+            q.set(&spec.symbol, v).map_err(sim)?;
+        }
+    }
+    Ok(q)
+}
+
+impl<'a> ProblemData<'a> {
+    /// Prepares `ds` for fitting models built on `base`, weighted by `weights` (which must
+    /// cover every channel a layout will hold).
+    pub fn new(ds: &'a Dataset, base: Model, weights: Weights, options: ProblemOptions) -> Self {
+        let mut fit_runs = Vec::new();
+        let mut decimation = Vec::new();
+        let mut run_ok = Vec::new();
+        let mut rest_rows = Vec::new();
+        for run in &ds.runs {
+            let rows = run.table.n_rows();
+            let k = match options.max_rows {
+                Some(max_rows) if run.test != TestKind::LiftTrace && rows > max_rows => {
+                    rows.div_ceil(max_rows)
+                }
+                _ => 1,
+            };
+            let mut fr = decimate(run, k);
+            rest_rows.push(
+                if options.settle_initial_pressure && run.test == TestKind::LiftTrace {
+                    settle_initial_pressure(&mut fr)
+                } else {
+                    0
+                },
+            );
+            fit_runs.push(fr);
+            decimation.push(k);
+            run_ok.push(
+                Effect::ALL
+                    .into_iter()
+                    .filter(|e| {
+                        !options.per_run_effects
+                            || runmodel::effect_applies_to_run(
+                                *e,
+                                run,
+                                ds.device.kind,
+                                base.servovalve,
+                            )
+                    })
+                    .collect(),
+            );
+        }
+        ProblemData {
+            ds,
+            base,
+            fit_runs,
+            decimation,
+            weights,
+            run_ok,
+            rest_rows,
+            options,
+        }
+    }
+
+    /// The residual layout of `runs` (dataset indices, in the order given) on the fitting
+    /// copies.
+    pub fn layout(&self, runs: &[usize]) -> Result<Layout, LayoutError> {
+        let mut slots = Vec::new();
+        let mut starts = Vec::new();
+        let mut blocks = Vec::new();
+        let mut n = 0;
+        for &ri in runs {
+            starts.push(n);
+            let ss = self.run_slots(ri)?;
+            for s in &ss {
+                let range: Range<usize> = n..n + s.rows.len();
+                n += s.rows.len();
+                if !range.is_empty() {
+                    blocks.push(Block {
+                        name: format!("{}/{}", self.ds.runs[ri].id, s.channel),
+                        range,
+                    });
+                }
+            }
+            slots.push(ss);
+        }
+        Ok(Layout {
+            runs: runs.to_vec(),
+            slots,
+            starts,
+            n,
+            blocks,
+        })
+    }
+
+    fn run_slots(&self, ri: usize) -> Result<Vec<Slot>, LayoutError> {
+        let run = &*self.fit_runs[ri];
+        let chans = fitted_channels(run);
+        if chans.is_empty() {
+            return Err(LayoutError::NoChannel {
+                run: run.id.clone(),
+                test: run.test.to_string(),
+                needs: run.test.measured_columns().join(", "),
+            });
+        }
+        // the recorded data (the fitting copy of a lift run may carry the settled initial
+        // pressure in its first row, for the simulation only)
+        let data = if self.decimation[ri] == 1 {
+            &self.ds.runs[ri]
+        } else {
+            run
+        };
+        let mut out = Vec::new();
+        for ch in chans {
+            let col = data.table.get(ch).expect("fitted channel is measured");
+            let rows: Vec<usize> = (0..col.len()).filter(|&i| col[i].is_finite()).collect();
+            let noise = self
+                .weights
+                .get(&run.id, ch)
+                .ok_or_else(|| LayoutError::NoWeight {
+                    run: run.id.clone(),
+                    channel: ch.to_string(),
+                })?;
+            if !(noise.sigma.is_finite() && noise.sigma > 0.0) {
+                return Err(LayoutError::BadSigma {
+                    run: run.id.clone(),
+                    channel: ch.to_string(),
+                    sigma: noise.sigma,
+                });
+            }
+            out.push(Slot {
+                channel: ch,
+                y: rows.iter().map(|&i| col[i]).collect(),
+                rows,
+                sigma: noise.sigma,
+            });
+        }
+        Ok(out)
+    }
+
+    /// The effects run `ri` carries for a model with `effects` (plus the base model's).
+    pub fn run_effects(&self, effects: EffectSet, ri: usize) -> EffectSet {
+        let mut e = self.base.effects;
+        for x in effects.iter() {
+            e.insert(x);
+        }
+        e.iter().filter(|x| self.run_ok[ri].has(*x)).collect()
+    }
+
+    /// The parameters run `ri` sees at the free values `theta` of `set` ([`params_at`]).
+    pub fn params_at(
+        &self,
+        set: &ParamSet,
+        theta: &[f64],
+        ri: usize,
+    ) -> Result<Params, ModelError> {
+        params_at(&self.base.params, &self.ds.runs[ri], set, theta)
+    }
+
+    /// The first `pA_Pa` sample of run `ri`'s fitting copy (the settled initial pressure of a
+    /// lift trace; NaN where not recorded), `None` without the column.
+    pub fn initial_pressure(&self, ri: usize) -> Option<f64> {
+        self.fit_runs[ri].table.get("pA_Pa").map(|c| c[0])
+    }
+
+    /// Nuisance parameters of the initial chamber pressure (`pA0@run`) of every lift run that
+    /// records `pA_Pa`, started at the settled value with bounds of +-5 standard errors of the
+    /// rest mean (at least 1 kPa).
+    pub fn initial_pressure_specs(&self) -> Vec<ParamSpec> {
+        let mut out = Vec::new();
+        for (ri, run) in self.fit_runs.iter().enumerate() {
+            if run.test != TestKind::LiftTrace {
+                continue;
+            }
+            let Some(v) = self.initial_pressure(ri) else {
+                continue;
+            };
+            let sigma = self.weights.get(&run.id, "pA_Pa").map_or(3e4, |w| w.sigma);
+            let n_rest = self.rest_rows[ri].max(1) as f64;
+            let half = (5.0 * sigma / n_rest.sqrt()).max(1e3);
+            if v.is_finite() {
+                out.push(
+                    ParamSpec::bounded(INITIAL_PRESSURE, v, v - half, v + half).in_group(&run.id),
+                );
+            }
+        }
+        out
+    }
+
+    /// Simulates run `ri` (fitting copy, or every row with `full`) with `effects` and the free
+    /// values `theta` of `set`.
+    pub fn predict_run(
+        &self,
+        effects: EffectSet,
+        set: &ParamSet,
+        theta: &[f64],
+        ri: usize,
+        full: bool,
+    ) -> Result<Prediction, ModelError> {
+        // the fitting copy when it holds every row (it may carry the settled initial pressure)
+        let run: &Run = if full && self.decimation[ri] > 1 {
+            &self.ds.runs[ri]
+        } else {
+            &self.fit_runs[ri]
+        };
+        let p = self.params_at(set, theta, ri)?;
+        let mut m = self.base.clone();
+        m.effects = self.run_effects(effects, ri);
+        let mut pa0 = set
+            .free_specs()
+            .zip(theta)
+            .find(|(s, _)| {
+                s.symbol == INITIAL_PRESSURE && s.group.as_deref() == Some(run.id.as_str())
+            })
+            .map(|(_, v)| *v);
+        if self.options.settle_initial_pressure {
+            // the nuisance, else the settled first row of the fitting copy
+            pa0 = pa0.or_else(|| {
+                run.table
+                    .get("pA_Pa")
+                    .and_then(|v| v.iter().copied().find(|x| x.is_finite()))
+            });
+        }
+        predict_from(&m, &p, self.ds.device.kind, run, pa0)
+    }
+
+    /// Weighted residuals of `layout` at `theta` for a model with `effects` and free
+    /// parameters `set`; a non-finite residual is an error.
+    pub fn residuals(
+        &self,
+        layout: &Layout,
+        effects: EffectSet,
+        set: &ParamSet,
+        theta: &[f64],
+    ) -> Result<Vec<f64>, EvalError> {
+        let parts: Vec<Result<Vec<f64>, EvalError>> = (0..layout.runs.len())
+            .into_par_iter()
+            .map(|k| self.run_residuals(layout, k, effects, set, theta))
+            .collect();
+        let mut r = Vec::with_capacity(layout.n);
+        for p in parts {
+            r.extend(p?);
+        }
+        if let Some(index) = r.iter().position(|x| !x.is_finite()) {
+            return Err(EvalError::NonFinite { index });
+        }
+        Ok(r)
+    }
+
+    fn run_residuals(
+        &self,
+        layout: &Layout,
+        k: usize,
+        effects: EffectSet,
+        set: &ParamSet,
+        theta: &[f64],
+    ) -> Result<Vec<f64>, EvalError> {
+        let ri = layout.runs[k];
+        let pred = self
+            .predict_run(effects, set, theta, ri, false)
+            .map_err(|e| EvalError::Failed(e.to_string()))?;
+        let mut out = Vec::new();
+        for s in &layout.slots[k] {
+            let m = pred.channel(s.channel).ok_or_else(|| {
+                EvalError::Failed(format!(
+                    "run `{}`: the model does not predict `{}`",
+                    self.ds.runs[ri].id, s.channel
+                ))
+            })?;
+            out.extend(s.rows.iter().zip(&s.y).map(|(&i, y)| (m[i] - y) / s.sigma));
+        }
+        Ok(out)
+    }
+
+    /// The least-squares problem of the model with `effects` and free parameters `set` on
+    /// `layout`.
+    pub fn problem<'p>(
+        &'p self,
+        layout: &'p Layout,
+        effects: EffectSet,
+        set: &'p ParamSet,
+    ) -> DatasetProblem<'p> {
+        DatasetProblem {
+            data: Cow::Borrowed(self),
+            layout: Cow::Borrowed(layout),
+            effects,
+            set: Cow::Borrowed(set),
+        }
+    }
+}
+
+/// One model (effects + free parameters) on one layout of a dataset: the weighted
+/// least-squares [`Problem`] of a fit.
+pub struct DatasetProblem<'p> {
+    data: Cow<'p, ProblemData<'p>>,
+    layout: Cow<'p, Layout>,
+    effects: EffectSet,
+    set: Cow<'p, ParamSet>,
+}
+
+impl<'p> DatasetProblem<'p> {
+    /// The fit of `model` (its effects on every run, [`ProblemOptions::FIT`]) to the runs
+    /// `runs` (dataset indices, taken in dataset order) with free parameters `set` and
+    /// `weights`.
+    pub fn new(
+        model: &Model,
+        ds: &'p Dataset,
+        set: &ParamSet,
+        runs: &[usize],
+        weights: &Weights,
+    ) -> Result<Self, SetupError> {
+        if runs.is_empty() {
+            return Err(SetupError::NoTrainingRuns);
+        }
+        let mut sorted = runs.to_vec();
+        sorted.sort_unstable();
+        sorted.dedup();
+        if let Some(&bad) = sorted.iter().find(|&&i| i >= ds.runs.len()) {
+            return Err(SetupError::BadRun(bad));
+        }
+        let data = ProblemData::new(ds, model.clone(), weights.clone(), ProblemOptions::FIT);
+        let layout = data.layout(&sorted)?;
+        Ok(DatasetProblem {
+            data: Cow::Owned(data),
+            layout: Cow::Owned(layout),
+            effects: model.effects,
+            set: Cow::Owned(set.clone()),
+        })
+    }
+
+    /// The runs (dataset indices) of the residual vector.
+    pub fn runs(&self) -> &[usize] {
+        &self.layout.runs
+    }
+
+    pub fn layout(&self) -> &Layout {
+        &self.layout
+    }
+
+    pub fn data(&self) -> &ProblemData<'p> {
+        &self.data
+    }
+
+    /// The parameters run `ri` (any run of the dataset) sees at the free values `theta`.
+    pub fn run_params(&self, theta: &[f64], ri: usize) -> Result<Params, ModelError> {
+        self.data.params_at(&self.set, theta, ri)
+    }
+
+    /// Simulates run `ri` (any run of the dataset, its fitting copy) at `theta`.
+    pub fn simulate(&self, theta: &[f64], ri: usize) -> Result<Prediction, ModelError> {
+        self.data
+            .predict_run(self.effects, &self.set, theta, ri, false)
+    }
+
+    /// Weighted residuals at `theta`.
+    pub fn residual_vector(&self, theta: &[f64]) -> Result<Vec<f64>, EvalError> {
+        self.data
+            .residuals(&self.layout, self.effects, &self.set, theta)
+    }
+}
+
+impl Problem for DatasetProblem<'_> {
+    fn n_residuals(&self) -> usize {
+        self.layout.n
+    }
+
+    fn residuals(&self, theta: &[f64], out: &mut [f64]) -> Result<(), EvalError> {
+        let r = self.residual_vector(theta)?;
+        if r.len() != out.len() {
+            return Err(EvalError::Length {
+                expected: out.len(),
+                got: r.len(),
+            });
+        }
+        out.copy_from_slice(&r);
+        Ok(())
+    }
+
+    fn blocks(&self) -> Vec<Block> {
+        self.layout.blocks.clone()
+    }
+}
