@@ -10,7 +10,7 @@ use ehva_data::{Dataset, DeviceKind, TestKind};
 use ehva_estimate::FitOptions;
 use ehva_model::datafit::DataFitOptions;
 use ehva_model::runmodel::{self, Model};
-use ehva_sim::{Effect, EffectSet, ServovalveModel};
+use ehva_sim::{Effect, EffectSet};
 
 use crate::context::{Context, Layout};
 use crate::{DiagnoseError, DiagnoseOptions};
@@ -177,9 +177,7 @@ fn classify_effects(
             );
             continue;
         }
-        if model.servovalve == ServovalveModel::TwoStage
-            && matches!(e, Effect::FlowForce | Effect::SpoolFlowForce)
-        {
+        if runmodel::carried_by_servovalve(e, model.servovalve) {
             not_screened.insert(
                 e.name().to_string(),
                 "the two-stage servovalve carries its flow-force stiffness itself".into(),

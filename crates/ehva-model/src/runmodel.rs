@@ -259,15 +259,17 @@ pub fn effect_applies_to_run(
     if !effect_applies(e, kind) {
         return false;
     }
-    if servovalve == ServovalveModel::TwoStage
-        && matches!(e, Effect::FlowForce | Effect::SpoolFlowForce)
-    {
+    if carried_by_servovalve(e, servovalve) {
         return false;
     }
-    if matches!(
-        run.test,
-        TestKind::StepResponse | TestKind::FrequencyResponse
-    ) {
+    // the spool servovalve's dynamic tests (MODEL.md 1.4.2); the ER valve's sine test is its
+    // own law's, and carries the ER effects like its static tests
+    if kind != DeviceKind::ServovalveEr
+        && matches!(
+            run.test,
+            TestKind::StepResponse | TestKind::FrequencyResponse
+        )
+    {
         return dynamic_effect_acts(e, servovalve, run.test);
     }
     if e.domain() == ehva_sim::Domain::Servo {
@@ -277,6 +279,13 @@ pub fn effect_applies_to_run(
         return false;
     }
     true
+}
+
+/// Whether servovalve model `servovalve` carries effect `e` itself, so that it is not an
+/// extension there: the two-stage model (MODEL.md 1.3) holds its flow-force stiffness.
+pub fn carried_by_servovalve(e: Effect, servovalve: ServovalveModel) -> bool {
+    servovalve == ServovalveModel::TwoStage
+        && matches!(e, Effect::FlowForce | Effect::SpoolFlowForce)
 }
 
 /// The table effect `e` belongs to, for messages about an effect that does not apply to a
@@ -542,6 +551,24 @@ mod tests {
             "servovalve-dynamics (MODEL.md 1.4.2)"
         );
         assert_eq!(foreign_domain(Effect::FlowForce), "static");
+    }
+
+    #[test]
+    fn the_er_sine_test_carries_the_yield_stress_like_the_static_ones() {
+        let mut run = lift(vec![0.0; 3], vec![1e5; 3]);
+        let er = DeviceKind::ServovalveEr;
+        let reduced = ServovalveModel::Reduced;
+        for test in [TestKind::ErPressureDrop, TestKind::FrequencyResponse] {
+            run.test = test;
+            assert!(
+                effect_applies_to_run(Effect::ErYieldStress, &run, er, reduced),
+                "{test}"
+            );
+            assert!(
+                !effect_applies_to_run(Effect::Hysteresis, &run, er, reduced),
+                "{test}"
+            );
+        }
     }
 
     #[test]
