@@ -8,6 +8,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use ehva_model::builder::ServovalveChoice;
 
 use ehva_model::datafit::output;
 use ehva_study::fit::{self, FitRequest};
@@ -69,7 +70,7 @@ pub struct FitArgs {
     pub threads: Option<usize>,
     /// Servovalve model: `reduced` (MODEL.md 1.2), `two-stage` (1.3), `flapper-nozzle` (1.4) or
     /// `auto` (the dataset's `[device] pilot_model`, else `reduced`).
-    #[arg(long, default_value = "auto", value_parser = ["auto", "reduced", "two-stage", "flapper-nozzle"])]
+    #[arg(long, default_value = "auto", value_parser = ServovalveChoice::NAMES)]
     pub servovalve: String,
     /// Relative tolerance of the lift-trace integrator (default 1e-7 for fits: finite
     /// differences need the simulation far smoother than the data; a looser value is used as

@@ -13,7 +13,7 @@ mod commands;
 mod design_cmd;
 mod diagnose_cmd;
 mod fit_cmd;
-pub use ehva_model::paramfile;
+use ehva_model::paramfile;
 pub mod progress;
 mod study_cmd;
 
@@ -21,6 +21,7 @@ use std::ffi::OsString;
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
+use ehva_model::builder::ServovalveChoice;
 
 const AFTER_HELP: &str = "\
 Datasets follow DATA.md (format ehva-dataset/1): a folder with dataset.toml and runs/<id>.csv.
@@ -120,7 +121,7 @@ pub struct ModelArgs {
     pub effects: String,
     /// Servovalve model: `reduced` (MODEL.md 1.2), `two-stage` (1.3), `flapper-nozzle` (1.4) or
     /// `auto` (the dataset's `[device] pilot_model`, else `reduced`).
-    #[arg(long, default_value = "auto", value_parser = ["auto", "reduced", "two-stage", "flapper-nozzle"])]
+    #[arg(long, default_value = "auto", value_parser = ServovalveChoice::NAMES)]
     pub servovalve: String,
     /// Relative tolerance of the lift-trace integrator.
     #[arg(long, default_value_t = ehva_sim::drive::SimOptions::default().rtol)]

@@ -10,6 +10,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use ehva_data::{Dataset, DeviceKind};
+use ehva_model::builder::ServovalveChoice;
 use ehva_model::runmodel::fitted_channels;
 use ehva_sim::{Effect, Params};
 
@@ -837,7 +838,7 @@ fn stage_fix_from(k: &Keys, earlier: &[Stage]) -> Result<Vec<String>, StudyError
 /// `servovalve`, `rtol` and `max_rows`: how the model is built and integrated.
 fn stage_solver(k: &Keys) -> Result<(String, Option<f64>, usize), StudyError> {
     let servovalve = k.string("servovalve")?.unwrap_or_else(|| "reduced".into());
-    if !["reduced", "two-stage", "flapper-nozzle", "auto"].contains(&servovalve.as_str()) {
+    if ServovalveChoice::from_name(&servovalve).is_none() {
         return Err(k.err(
             "servovalve",
             format!("`{servovalve}`: expected `reduced`, `two-stage`, `flapper-nozzle` or `auto`"),
