@@ -63,6 +63,14 @@ fn diagnose(ds: &Dataset, name: &str, extra: &[&str]) -> Value {
     let o = ehva(&args);
     assert_eq!(o.status.code(), Some(0), "{}\n{}", stdout(&o), stderr(&o));
     let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    // EHVA_KEEP_DATA=DIR keeps each dataset as DIR/<name> (the speed benchmarks of
+    // BENCHMARKS.md diagnose these folders with the release binary)
+    if let Some(keep) = std::env::var_os("EHVA_KEEP_DATA") {
+        let to = Path::new(&keep).join(name);
+        let _ = std::fs::remove_dir_all(&to);
+        std::fs::create_dir_all(Path::new(&keep)).unwrap();
+        std::fs::rename(&dir, &to).unwrap();
+    }
     let _ = std::fs::remove_dir_all(&root);
     v
 }

@@ -288,3 +288,79 @@ fn same_result_with_any_thread_count() {
     }
     assert_eq!(docs[0], docs[1]);
 }
+
+/// The forward-sensitivity Jacobian (the default for static stands and the single drive)
+/// and the finite-difference one it falls back to give the same fit: within 0.1 standard
+/// errors (issue 13), with standard errors within 1 %.
+#[test]
+fn sensitivity_and_finite_difference_jacobians_give_the_same_fit() {
+    let d = tmp("fit-jacobians");
+    let mut fits = Vec::new();
+    for extra in [None, Some("--finite-differences")] {
+        let p = d.join(format!("{}.toml", fits.len()));
+        let mut args = vec![
+            "fit",
+            "datasets/bench-flow-3way",
+            "--starts",
+            "2",
+            "--no-profile",
+            "--quiet",
+        ];
+        args.extend(extra);
+        let (ps, js) = (s(&p), s(&p.with_extension("json")));
+        args.extend(["--out", ps.as_str(), "--json", js.as_str()]);
+        let o = ehva(&args);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        let t: toml::Table = std::fs::read_to_string(&p).unwrap().parse().unwrap();
+        fits.push((t, json(&p.with_extension("json"))["evaluations"].clone()));
+    }
+    // the switch takes the other path: finite differences cost more residual evaluations
+    let evals = |k: usize| fits[k].1.as_u64().unwrap();
+    assert!(evals(1) > evals(0), "{} vs {}", evals(0), evals(1));
+    let (a, b) = (&fits[0].0, &fits[1].0);
+    for k in ["x0S", "x0T", "K_QS", "K_QT"] {
+        let (va, vb) = (a[k].as_float().unwrap(), b[k].as_float().unwrap());
+        let (sa, sb) = (
+            a["stderr"][k].as_float().unwrap(),
+            b["stderr"][k].as_float().unwrap(),
+        );
+        assert!((va - vb).abs() < 0.1 * sa, "{k}: {va} vs {vb} (se {sa})");
+        assert!((sa / sb - 1.0).abs() < 0.01, "{k}: se {sa} vs {sb}");
+    }
+}
+
+/// `--polish all` runs every start to convergence unscreened (the old multi-start, to see
+/// whether all starts reach one minimum); the default screens and polishes the best one.
+#[test]
+fn polish_all_runs_every_start_and_the_default_screens() {
+    let d = tmp("fit-polish");
+    let mut docs = Vec::new();
+    for polish in [None, Some("all")] {
+        let j = d.join(format!("{}.json", docs.len()));
+        let mut args = vec!["fit", "datasets/bench-flow-3way", "--starts", "3"];
+        args.extend(["--no-profile", "--quiet"]);
+        if let Some(p) = polish {
+            args.extend(["--polish", p]);
+        }
+        let js = s(&j);
+        args.extend(["--json", js.as_str()]);
+        let o = ehva(&args);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        docs.push(json(&j)["multistart"].clone());
+    }
+    assert_eq!(
+        docs[0]["screening"]["polished"].as_array().unwrap().len(),
+        1
+    );
+    assert!(docs[1].get("screening").is_none(), "{}", docs[1]);
+    assert_eq!(docs[1]["n_converged"], 4, "{}", docs[1]);
+    let o = ehva([
+        "fit",
+        "datasets/bench-flow-3way",
+        "--polish",
+        "0",
+        "--quiet",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--polish"), "{}", stderr(&o));
+}

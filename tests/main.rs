@@ -8,6 +8,7 @@ mod double;
 mod dynamic;
 mod er;
 mod fit;
+mod progress;
 mod seeds;
 mod sim;
 mod study;

@@ -122,7 +122,7 @@ pub fn simulate(a: &SimulateArgs) -> Result<i32> {
     for n in &notes {
         eprintln!("note: {n}");
     }
-    let progress = crate::progress::Progress::new("simulate", ds.runs.len(), false);
+    let progress = crate::progress::Screen::new(false).stage("simulate runs", ds.runs.len());
     let preds = runmodel::predict_dataset_with(&model, &ds, &|| progress.inc(1))?;
     progress.finish();
     let sim = simulate::simulation(&ds, &model, &preds, a.engine_speed_rpm)?;

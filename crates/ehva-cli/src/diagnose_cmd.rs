@@ -7,7 +7,6 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Args;
@@ -16,6 +15,7 @@ use ehva_model::builder::ServovalveChoice;
 use ehva_study::diagnose::{self, DiagnoseRequest};
 use ehva_study::outdir;
 
+use crate::progress::DiagnoseLog;
 use crate::{commands, ModelArgs};
 
 #[derive(Args, Debug)]
@@ -53,7 +53,9 @@ pub struct DiagnoseArgs {
     /// Candidates refitted per step (by screening statistic).
     #[arg(long, default_value_t = 3)]
     pub max_refits: usize,
-    /// Static runs longer than this are fitted on every k-th row (RMS is always on all rows).
+    /// Static runs longer than this are decimated for fitting: at most this many rows each,
+    /// kept where the rows' Fisher information says most (at least one in every rows/N), with
+    /// the information lost stated per run (RMS and residual analysis use every row).
     #[arg(long, default_value_t = 2500)]
     pub max_rows: usize,
     /// Latin-hypercube starts of the baseline fit (default 8 for static datasets, 0 for lift
@@ -112,14 +114,9 @@ pub fn run(a: &DiagnoseArgs) -> Result<i32> {
     for n in &notes {
         eprintln!("note: {n}");
     }
-    let t0 = Instant::now();
-    let quiet = a.quiet;
-    let progress = move |m: &str| {
-        if !quiet {
-            eprintln!("diagnose [{:6.1} s] {m}", t0.elapsed().as_secs_f64());
-        }
-    };
-    let d = diagnose::run(&ds, &model, &fixed, &opts, &progress)?;
+    let log = DiagnoseLog::new(a.quiet);
+    let d = diagnose::run(&ds, &model, &fixed, &opts, &|m: &str| log.message(m))?;
+    log.finish();
     print!("{}", d.summary());
     if !a.quiet {
         eprintln!("elapsed {:.2} s", d.elapsed_s);

@@ -65,6 +65,17 @@ pub struct FitArgs {
     /// Iteration limit of each local Levenberg-Marquardt run.
     #[arg(long, value_name = "N")]
     pub max_iterations: Option<usize>,
+    /// Multi-start: how many of the screened starts (a few LM iterations each on a cheaper
+    /// objective, e.g. a looser integrator tolerance) run on to convergence on the full
+    /// problem, best screened cost first (default 1); `all` runs every start to convergence
+    /// unscreened, to see whether they all reach one minimum.
+    #[arg(long, value_name = "N|all", value_parser = parse_polish)]
+    pub polish: Option<usize>,
+    /// Take the Jacobian by finite differences even where the model has forward sensitivities
+    /// (the single-acting drive, the static stands): the check of the default, and the
+    /// fallback it uses by itself when a sensitivity fails.
+    #[arg(long)]
+    pub finite_differences: bool,
     /// Worker threads (default: all cores).
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
@@ -83,7 +94,7 @@ pub struct FitArgs {
     /// Write the full result as JSON here.
     #[arg(long, value_name = "F.json")]
     pub json: Option<PathBuf>,
-    /// No progress bar.
+    /// No progress on stderr.
     #[arg(long)]
     pub quiet: bool,
 }
@@ -147,6 +158,8 @@ fn request(a: &FitArgs) -> Result<FitRequest> {
         seed: a.seed,
         profile: !a.no_profile,
         max_iterations: a.max_iterations,
+        finite_differences: a.finite_differences,
+        polish: a.polish,
         threads: a.threads,
         reweight: a.reweight,
         rtol: a.rtol,
@@ -198,4 +211,14 @@ pub fn fit(a: &FitArgs) -> Result<i32> {
 fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     outdir::write_file_atomically(path, bytes)
         .with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// `--polish N|all` (`all` = every start, unscreened).
+fn parse_polish(s: &str) -> std::result::Result<usize, String> {
+    match s {
+        "all" => Ok(usize::MAX),
+        _ => s
+            .parse::<usize>()
+            .map_err(|_| format!("`{s}` is neither a count nor `all`")),
+    }
 }

@@ -27,6 +27,8 @@ const AFTER_HELP: &str = "\
 Datasets follow DATA.md (format ehva-dataset/1): a folder with dataset.toml and runs/<id>.csv.
 Parameters are MODEL.md section 5 symbols in SI units (`ehva params` lists them); effects are
 the catalogue names of MODEL.md section 4 (`ehva effects` lists them).
+Progress goes to stderr: on a terminal a live bar per stage (position, elapsed, time left);
+otherwise plain lines, a stage's start, end and at most one line per 5 s; --quiet: none.
 
 Examples:
   ehva validate datasets/bench-lift

@@ -6,9 +6,13 @@
 //! * **Weights**: per run and channel from the full-resolution data
 //!   ([`ehva_model::datafit::data_weights`]: MAD of second differences, quantisation
 //!   floor), fixed for every model compared, so costs are comparable.
-//! * **Decimation**: a static run longer than `max_rows` is fitted on every `k`-th row
-//!   (`k = ceil(rows / max_rows)`); lift traces are never decimated
-//!   ([`ProblemOptions::diagnosis`]). Residual summaries are always computed on every row.
+//! * **Decimation**: a static run longer than `max_rows` is fitted on the rows that carry its
+//!   Fisher information ([`Context::by_information`], [`ehva_model::datafit::decimate`]: the
+//!   sensitivities of the weighted residuals to the free parameters at their start values,
+//!   rows kept in sample order within a stated loss, with a floor of evenly spread rows), or
+//!   on every `k`-th row (`k = ceil(rows / max_rows)`, [`Context::new`],
+//!   [`ProblemOptions::diagnosis`]); lift traces are never decimated. Residual summaries are
+//!   always computed on every row.
 //! * **Initial chamber pressure** of lift traces: the mean of the samples at rest before the
 //!   input moves (settled into the fitting copy's first row); models with `air_entrainment`
 //!   also fit it per run ([`ProblemData::initial_pressure_specs`], nuisance parameters
@@ -24,8 +28,9 @@
 use std::collections::BTreeMap;
 use std::ops::Deref;
 
-use ehva_data::Dataset;
+use ehva_data::{Dataset, TestKind};
 use ehva_estimate::{least_squares, FitError, FitOptions, FitResult, LmOptions, ParamSet};
+use ehva_model::datafit::decimate::{self, InformationTarget, Selection};
 use ehva_model::datafit::{data_weights, DatasetProblem, LayoutError, ProblemData, ProblemOptions};
 use ehva_model::runmodel::Model;
 use ehva_sim::EffectSet;
@@ -73,6 +78,7 @@ fn quick(lm: &LmOptions) -> LmOptions {
 }
 
 impl<'a> Context<'a> {
+    /// The context with static runs longer than `max_rows` fitted on every `k`-th row.
     pub fn new(
         ds: &'a Dataset,
         base: Model,
@@ -81,16 +87,138 @@ impl<'a> Context<'a> {
         fd_rel: f64,
         max_rows: usize,
     ) -> Result<Self, DiagnoseError> {
+        Self::with_options(
+            ds,
+            base,
+            lm,
+            fit,
+            fd_rel,
+            ProblemOptions::diagnosis(max_rows),
+        )
+    }
+
+    fn with_options(
+        ds: &'a Dataset,
+        base: Model,
+        lm: LmOptions,
+        fit: FitOptions,
+        fd_rel: f64,
+        options: ProblemOptions,
+    ) -> Result<Self, DiagnoseError> {
         let all: Vec<usize> = (0..ds.runs.len()).collect();
         let weights = data_weights(ds, &all, &BTreeMap::new())
             .map_err(|e| DiagnoseError::Input(e.to_string()))?;
         Ok(Context {
-            data: ProblemData::new(ds, base, weights, ProblemOptions::diagnosis(max_rows)),
+            data: ProblemData::new(ds, base, weights, options),
             lm_quick: quick(&lm),
             lm,
             fit,
             fd_rel,
         })
+    }
+
+    /// The context with every static run longer than `target.max_rows` fitted on the rows
+    /// that carry its information about the free parameters of `set` at their values
+    /// ([`decimate::select_by_information`]; `effects` and the base model's on), measured against
+    /// the information of every static run of the dataset at every row. The sensitivities are
+    /// the model's own where it has them, else forward differences of the weighted residuals
+    /// ([`Context::jacobian`]). When the
+    /// residuals cannot be evaluated at the start values, the long runs fall back to every
+    /// `k`-th row (named in the second value).
+    pub fn by_information(
+        ds: &'a Dataset,
+        base: Model,
+        lm: LmOptions,
+        fit: FitOptions,
+        fd_rel: f64,
+        target: &InformationTarget,
+        (effects, set): (EffectSet, &ParamSet),
+    ) -> Result<(Self, Vec<String>), DiagnoseError> {
+        let options = ProblemOptions::diagnosis_every_row();
+        let mut ctx = Self::with_options(ds, base, lm, fit, fd_rel, options)?;
+        let statics: Vec<usize> = (0..ds.runs.len())
+            .filter(|&ri| ds.runs[ri].test != TestKind::LiftTrace)
+            .collect();
+        let long: Vec<usize> = (0..statics.len())
+            .filter(|&k| ds.runs[statics[k]].table.n_rows() > target.max_rows)
+            .collect();
+        if long.is_empty() {
+            return Ok((ctx, Vec::new()));
+        }
+        // the information is measured on a pool of every m-th row (each standing for m rows)
+        let pool_rows = POOL_PER_MAX_ROWS * target.max_rows;
+        let mut strides = vec![1; statics.len()];
+        for &k in &long {
+            let rows = ds.runs[statics[k]].table.n_rows();
+            strides[k] = rows.div_ceil(pool_rows).max(1);
+            if strides[k] > 1 {
+                ctx.data
+                    .keep_rows(statics[k], Selection::every_kth(rows, pool_rows));
+            }
+        }
+        let layout = ctx.layout(&statics)?;
+        let theta = set.free_values();
+        let p = set.n_free();
+        let sels: Vec<Selection> = match ctx.residuals(&layout, effects, set, &theta) {
+            Ok(r0) => {
+                let mut j = ctx.sensitivities(&layout, effects, set, &r0);
+                for (k, &m) in strides.iter().enumerate() {
+                    let end = layout.starts.get(k + 1).copied().unwrap_or(layout.n);
+                    for i in layout.starts[k]..end {
+                        j.row_mut(i).scale_mut((m as f64).sqrt());
+                    }
+                }
+                // J^T J is symmetric: its column-major storage reads row-major alike
+                let f = (j.transpose() * &j).as_slice().to_vec();
+                let white = decimate::Whitening::new(&f, p);
+                long.par_iter()
+                    .map(|&k| {
+                        let rows = ds.runs[statics[k]].table.n_rows();
+                        let pool = ctx.fit_runs[statics[k]].table.n_rows();
+                        let (row_of, jac) = run_sensitivities(&layout, k, &j);
+                        let mut t = *target;
+                        t.max_rows = target.max_rows.min(pool);
+                        decimate::select_by_information(pool, &row_of, &jac, &white, &t)
+                            .of_pool(strides[k], rows)
+                    })
+                    .collect()
+            }
+            Err(_) => long
+                .iter()
+                .map(|&k| Selection::every_kth(ds.runs[statics[k]].table.n_rows(), target.max_rows))
+                .collect(),
+        };
+        let mut unstated = Vec::new();
+        for (k, sel) in long.into_iter().zip(sels) {
+            if sel.share.is_none() && sel.rank == 0 {
+                unstated.push(ds.runs[statics[k]].id.clone());
+            }
+            ctx.data.keep_rows(statics[k], sel);
+        }
+        Ok((ctx, unstated))
+    }
+
+    /// The weighted residual sensitivities of `layout` at `set`'s values (`r0` the residuals
+    /// there): the model's own forward sensitivities where the problem has them
+    /// ([`ehva_estimate::Problem::jacobian`], external values), else forward differences in
+    /// the internal coordinates ([`Context::jacobian`]). Decimation by information reads
+    /// either alike (its whitening scales every parameter to unit information first).
+    fn sensitivities(
+        &self,
+        layout: &Layout,
+        effects: EffectSet,
+        set: &ParamSet,
+        r0: &[f64],
+    ) -> DMatrix<f64> {
+        let theta = set.free_values();
+        let cols: Vec<usize> = (0..theta.len()).collect();
+        let problem = self.data.problem(layout, effects, set);
+        match ehva_estimate::Problem::jacobian(&problem, &theta, r0, &cols) {
+            Some(Ok(c)) if c.len() == cols.len() && c.iter().all(|x| x.len() == r0.len()) => {
+                DMatrix::from_fn(r0.len(), c.len(), |i, j| c[j][i])
+            }
+            _ => self.jacobian(layout, effects, set, r0),
+        }
     }
 
     /// The residual layout of `runs` (dataset indices) on the fitting copies.
@@ -107,6 +235,25 @@ impl<'a> Context<'a> {
             })
         })
     }
+}
+
+/// Decimation by information measures each long run's information on every `m`-th row,
+/// `m = ceil(rows / (POOL_PER_MAX_ROWS max_rows))`: the cost of the sensitivities stays that
+/// of a few `max_rows`-row runs, while the pool stays several times denser than the rows kept.
+pub const POOL_PER_MAX_ROWS: usize = 4;
+
+/// Run `k` of `layout`'s rows of `j` (one per residual, row-major) and the run row of each.
+fn run_sensitivities(layout: &Layout, k: usize, j: &DMatrix<f64>) -> (Vec<usize>, Vec<f64>) {
+    let mut at = layout.starts[k];
+    let (mut row_of, mut jac) = (Vec::new(), Vec::new());
+    for slot in &layout.slots[k] {
+        for &row in &slot.rows {
+            row_of.push(row);
+            jac.extend(j.row(at).iter());
+            at += 1;
+        }
+    }
+    (row_of, jac)
 }
 
 /// A model fitted on a layout (no uncertainty).
@@ -296,6 +443,24 @@ mod tests {
     use ehva_estimate::rng::Rng;
     use ehva_model::runmodel::device_params;
 
+    /// A 3-way flow dataset of `runs` from the virtual stand (no effect, default sensors).
+    fn three_way_dataset(
+        truth: &ehva_sim::Params,
+        runs: &[crate::stand::StaticRunSpec],
+    ) -> Dataset {
+        crate::stand::static_dataset(
+            "unit",
+            DeviceKind::ServovalveThreeWay,
+            truth,
+            EffectSet::NONE,
+            crate::stand::KNOWN_3WAY,
+            runs,
+            &crate::stand::Sensors::default(),
+            5,
+        )
+        .unwrap()
+    }
+
     /// The diagnosis context of `ds` on the device's parameters, no effects.
     fn context_of(ds: &Dataset, fd_rel: f64, max_rows: usize) -> Context<'_> {
         let model = Model::new(
@@ -359,7 +524,7 @@ mod tests {
 
     #[test]
     fn long_static_runs_are_decimated_for_fitting_only() {
-        use crate::stand::{draw_3way, static_dataset, sweep, StaticRunSpec, KNOWN_3WAY};
+        use crate::stand::{draw_3way, sweep, StaticRunSpec};
         use ehva_data::Edge3;
         let truth = draw_3way(&mut Rng::seed(5));
         let runs = [StaticRunSpec::voltage(
@@ -369,17 +534,7 @@ mod tests {
             sweep(-10.0, 10.0, 1000, true),
         )
         .with_edge(Edge3::PA)];
-        let ds = static_dataset(
-            "unit",
-            DeviceKind::ServovalveThreeWay,
-            &truth,
-            EffectSet::NONE,
-            KNOWN_3WAY,
-            &runs,
-            &crate::stand::Sensors::default(),
-            5,
-        )
-        .unwrap();
+        let ds = three_way_dataset(&truth, &runs);
         let ctx = context_of(&ds, 1e-6, 300);
         assert_eq!(ctx.decimation[0], 4);
         assert_eq!(ctx.fit_runs[0].table.n_rows(), 250);
@@ -388,5 +543,91 @@ mod tests {
         assert!(!ctx.run_ok[0].has(Effect::SensorLag));
         assert!(ctx.run_ok[0].has(Effect::Hysteresis));
         assert!(!ctx.run_ok[0].has(Effect::SeatCompliance));
+    }
+
+    #[test]
+    fn long_static_runs_keep_their_informative_rows_in_order_with_a_stated_loss() {
+        use crate::stand::{draw_3way, sweep, StaticRunSpec};
+        use ehva_data::Edge3;
+        use ehva_model::datafit::{free_symbols, param_set};
+        use std::collections::BTreeSet;
+        let truth = draw_3way(&mut Rng::seed(5));
+        let runs = [
+            StaticRunSpec::voltage(
+                "PA",
+                TestKind::NoLoadFlow,
+                4e6,
+                sweep(-10.0, 10.0, 3000, true),
+            )
+            .with_edge(Edge3::PA),
+            StaticRunSpec::voltage(
+                "short",
+                TestKind::NoLoadFlow,
+                4e6,
+                sweep(-10.0, 10.0, 200, true),
+            )
+            .with_edge(Edge3::PA),
+        ];
+        let ds = three_way_dataset(&truth, &runs);
+        let model = Model::new(
+            device_params(&ds, &ehva_sim::Params::default()).unwrap(),
+            EffectSet::NONE,
+        );
+        let free = free_symbols(&ds, None, EffectSet::NONE, &BTreeSet::new()).unwrap();
+        let set = param_set(&model, &ds, &free, &[], &[0, 1], &BTreeMap::new()).unwrap();
+        // sparser than the default, so that the rows by information show
+        // (and a looser loss: kept rows at least every 6th cannot resolve the lap edge better)
+        let target = InformationTarget {
+            loss: 0.2,
+            floor_rows: 60,
+            info_rows: 150,
+            ..InformationTarget::new(600)
+        };
+        let make = || {
+            Context::by_information(
+                &ds,
+                model.clone(),
+                LmOptions::default(),
+                FitOptions::default(),
+                1e-6,
+                &target,
+                (EffectSet::NONE, &set),
+            )
+            .unwrap()
+        };
+        let (ctx, unstated) = make();
+        assert!(unstated.is_empty());
+        // the short run keeps every row, unstated
+        assert!(ctx.selections[1].is_none() && ctx.decimation[1] == 1);
+        let sel = ctx.selections[0].clone().unwrap();
+        assert_eq!(sel.rows, 3000);
+        let kept = sel.kept.len();
+        assert!(kept <= 600 && kept > 60, "{kept}");
+        assert!(sel.rank >= 1 && sel.met, "{sel:?}");
+        assert!(sel.loss().unwrap() <= target.loss);
+        assert!(sel
+            .kept
+            .windows(2)
+            .all(|w| w[0] < w[1] && w[1] - w[0] <= sel.max_gap));
+        // the fitting copy holds the kept rows of the recorded run, in sample order
+        let full = ds.runs[0].table.get("q_m3s").unwrap();
+        let copy = ctx.fit_runs[0].table.get("q_m3s").unwrap();
+        assert_eq!(copy.len(), kept);
+        assert!(sel
+            .kept
+            .iter()
+            .zip(copy)
+            .all(|(&i, &v)| full[i].to_bits() == v.to_bits()));
+        assert_eq!(ctx.layout(&[0]).unwrap().n, kept);
+        assert_eq!(ctx.decimation[0], 3000usize.div_ceil(kept));
+        // the rows crowd where the flow moves with the parameters (the lap at the null), not
+        // evenly: the busiest tenth of the sweep holds over 1.5 times its share
+        let tenth = (0..10)
+            .map(|b| sel.kept.iter().filter(|&&i| i * 10 / 3000 == b).count())
+            .max()
+            .unwrap();
+        assert!(tenth as f64 > 0.15 * kept as f64, "{tenth} of {kept}");
+        // deterministic
+        assert_eq!(make().0.selections, ctx.selections);
     }
 }

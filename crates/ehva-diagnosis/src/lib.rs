@@ -183,7 +183,8 @@ pub struct DiagnoseOptions {
     /// primary values); one more starts from the baseline's start values.
     pub refit_starts: usize,
     pub max_steps: usize,
-    /// Static runs longer than this are fitted on every k-th row.
+    /// Static runs longer than this are decimated for fitting by the Fisher information of
+    /// their rows, to at most this many rows each (`ehva_model::datafit::decimate`).
     pub max_rows: usize,
     /// Latin-hypercube starts of the baseline fit on top of the start values (0 = one local
     /// run).

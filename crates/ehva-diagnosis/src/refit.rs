@@ -152,9 +152,12 @@ impl Selector<'_, '_> {
         let mut fo = self.ctx.fit.clone();
         fo.profile.enabled = false;
         fo.lm = self.ctx.lm_quick.clone();
+        // screened: only the best third of the starts runs to convergence (at least the
+        // best refit's basin and that of the best Latin-hypercube start)
         fo.multistart = Some(MultiStartOptions {
             n_starts: self.opts.refit_lhs_starts,
             seed: self.opts.seed,
+            polish: Some((self.opts.refit_lhs_starts + 1).div_ceil(3).max(2)),
             ..MultiStartOptions::default()
         });
         let c = with_fit_options(self.ctx, fo);

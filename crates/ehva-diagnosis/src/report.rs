@@ -198,6 +198,56 @@ pub struct ParamShift {
     pub biased: bool,
 }
 
+/// The rows a long static run is fitted on, chosen by the Fisher information of its rows
+/// (`ehva_model::datafit::decimate`), and what they keep of it.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunDecimation {
+    pub rows: usize,
+    pub kept: usize,
+    /// The floor: the largest gap between kept rows.
+    pub max_gap: usize,
+    /// Rank of the reference information: every static run of the dataset at every row.
+    pub rank: usize,
+    /// The run's share of the reference information (its leverage over the rank).
+    pub share: Option<f64>,
+    /// The information was measured on every `pool_stride`-th row.
+    pub pool_stride: usize,
+    /// The reference information with this run's rows replaced by the kept ones (each
+    /// standing for the rows half way to its kept neighbours), relative to the reference:
+    /// smallest and largest eigenvalue of `F_ref^{-1/2} F_rep F_ref^{-1/2}` (`None`: not
+    /// evaluated).
+    pub information_min: Option<f64>,
+    pub information_max: Option<f64>,
+    /// `max(1 - information_min, information_max - 1)`.
+    pub loss: Option<f64>,
+    pub target_loss: f64,
+    /// Share of the run's leverage the kept rows carry as fitted (unweighted).
+    pub fitted_share: Option<f64>,
+}
+
+impl RunDecimation {
+    /// One line: rows kept and the information they keep.
+    pub fn text(&self) -> String {
+        let mut t = format!(
+            "{} of {} rows (gap <= {})",
+            self.kept, self.rows, self.max_gap
+        );
+        match (self.information_min, self.information_max, self.loss) {
+            (Some(lo), Some(hi), Some(loss)) => t.push_str(&format!(
+                ", information kept {lo:.4}-{hi:.4} (loss {:.2} %, target {:.2} %; the run holds {:.1} % of the {} directions' information, measured on every {} row(s)), fitted rows carry {:.1} % of the run's leverage",
+                100.0 * loss,
+                100.0 * self.target_loss,
+                100.0 * self.share.unwrap_or(f64::NAN),
+                self.rank,
+                self.pool_stride,
+                100.0 * self.fitted_share.unwrap_or(f64::NAN)
+            )),
+            _ => t.push_str(", information not stated (every k-th row)"),
+        }
+        t
+    }
+}
+
 /// Settings the decision used.
 #[derive(Debug, Clone, Serialize)]
 pub struct Settings {
@@ -208,8 +258,12 @@ pub struct Settings {
     pub min_gain: f64,
     pub max_refits: usize,
     pub max_steps: usize,
-    /// Decimation factor per run for fitting (1 = every row).
+    /// Decimation factor per run for fitting (1 = every row; rows chosen by information: the
+    /// mean stride `ceil(rows / kept)`).
     pub decimation: BTreeMap<String, usize>,
+    /// The runs decimated by information: rows kept and the loss stated.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub decimation_by_information: BTreeMap<String, RunDecimation>,
     pub integrator_rtol: f64,
     pub baseline_starts: usize,
 }
@@ -260,6 +314,9 @@ pub struct Diagnosis {
     #[serde(skip)]
     pub elapsed_s: f64,
 }
+
+/// What the decimation lines state (the text report, `summary.md`, the study page).
+pub const DECIMATION_HEAD: &str = "fitting rows of long static runs (a spacing of at least ceil(rows / max_rows), rows added where the Fisher information of their rows about the baseline's free parameters at their start values and the candidates' at a probe calls for it; information kept = eigenvalue range of the static runs' information with the run's rows replaced by the kept ones, each standing for the rows half way to its kept neighbours; the fit weights kept rows as measured)";
 
 /// A p-value for reading: below the smallest normal double it underflowed to 0 in the tail
 /// function, so it is shown as a bound rather than as `0.0e0`.
@@ -357,6 +414,13 @@ impl Diagnosis {
         }
         self.summary_final(&mut s);
         self.summary_gain(&mut s);
+        if !self.settings.decimation_by_information.is_empty() {
+            let _ = writeln!(s);
+            let _ = writeln!(s, "{DECIMATION_HEAD}:");
+            for (id, d) in &self.settings.decimation_by_information {
+                let _ = writeln!(s, "  {id}: {}", d.text());
+            }
+        }
         for w in &self.warnings {
             let _ = writeln!(s, "warning: {w}");
         }
@@ -531,6 +595,13 @@ impl Diagnosis {
         }
         self.markdown_final(&mut s);
         self.markdown_gain(&mut s);
+        if !self.settings.decimation_by_information.is_empty() {
+            let _ = writeln!(s, "\n## Decimation\n");
+            let _ = writeln!(s, "{DECIMATION_HEAD}.\n");
+            for (id, d) in &self.settings.decimation_by_information {
+                let _ = writeln!(s, "- `{id}`: {}", d.text());
+            }
+        }
         if !self.warnings.is_empty() {
             let _ = writeln!(s, "\n## Warnings\n");
             for w in &self.warnings {

@@ -3,16 +3,25 @@
 //! The dataset fit's solver settings, the effects known and excluded from the fixed
 //! parameters, the [`Context`] and residual layout over every run, the warnings the data call
 //! for, and the candidates forward selection screens.
+//!
+//! Long static runs are decimated by the Fisher information of their rows
+//! ([`Context::by_information`], `ehva_model::datafit::decimate`) about the model the
+//! diagnosis will explore: the baseline's free parameters at their start values, and every
+//! effect that may be screened at its first probe (`probe_model`), so that rows where only a
+//! candidate acts (leakage and pilot flow at the null) count too; the default target is
+//! [`InformationTarget::new`] of `max_rows`.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 use ehva_data::{Dataset, DeviceKind, TestKind};
-use ehva_estimate::FitOptions;
-use ehva_model::datafit::DataFitOptions;
+use ehva_estimate::{FitOptions, ParamSet};
+use ehva_model::datafit::decimate::InformationTarget;
+use ehva_model::datafit::{free_symbols, param_set, DataFitOptions};
 use ehva_model::runmodel::{self, Model};
 use ehva_sim::{Effect, EffectSet};
 
 use crate::context::{Context, Layout};
+use crate::screen;
 use crate::{DiagnoseError, DiagnoseOptions};
 
 /// The diagnosis problem, fixed for the whole run.
@@ -39,6 +48,8 @@ pub(crate) struct Setup<'a> {
     pub is_lift: bool,
     /// Rank tolerance of the linearisations (screening, detectability).
     pub rcond: f64,
+    /// What decimation by information aims at.
+    pub target: InformationTarget,
 }
 
 impl<'a> Setup<'a> {
@@ -73,13 +84,23 @@ impl<'a> Setup<'a> {
         let is_fixed = |s: &str| symbol_fixed(ds, fixed, s);
         let (known, not_screened) = classify_effects(kind, &model, &is_fixed);
         model.effects = known;
-        let ctx = Context::new(
+        // Long static runs keep the rows informative about the baseline's free parameters at
+        // their start values and about the candidates' at a probe (module docs).
+        let fixed_keys: BTreeSet<String> = fixed.keys().cloned().collect();
+        let free0 = free_symbols(ds, None, EffectSet::NONE, &fixed_keys)?;
+        let every: Vec<usize> = (0..ds.runs.len()).collect();
+        let set0 = param_set(&model, ds, &free0, &[], &every, &BTreeMap::new())?;
+        let (probe_effects, probe_set) =
+            probe_model(&set0, &not_screened, opts, &model.params, &is_fixed);
+        let target = InformationTarget::new(opts.max_rows);
+        let (ctx, unstated) = Context::by_information(
             ds,
             model.clone(),
             lm,
             fit_opts.clone(),
             fd_rel,
-            opts.max_rows,
+            &target,
+            (probe_effects, &probe_set),
         )?;
         let all: Vec<usize> = (0..ds.runs.len()).collect();
         let layout = ctx.layout(&all)?;
@@ -99,8 +120,9 @@ impl<'a> Setup<'a> {
             warnings: Vec::new(),
             is_lift: ds.runs.iter().any(|r| r.test == TestKind::LiftTrace),
             rcond,
+            target,
         };
-        setup.warn_about_the_data();
+        setup.warn_about_the_data(&unstated);
         setup.choose_candidates();
         Ok(setup)
     }
@@ -114,11 +136,37 @@ impl<'a> Setup<'a> {
         self.ds.runs.len()
     }
 
-    fn warn_about_the_data(&mut self) {
+    /// `unstated`: runs decimated to every k-th row because their sensitivities could not be
+    /// evaluated.
+    fn warn_about_the_data(&mut self, unstated: &[String]) {
         if self.ctx.decimation.iter().any(|&k| k > 1) {
             self.warnings.push(format!(
-                "runs longer than {} rows are fitted on every k-th row (k per run in settings.decimation); RMS and residual analysis use every row",
-                self.opts.max_rows
+                "runs longer than {} rows are fitted on a subset of their rows (at least one in every ceil(rows / {}), more where their Fisher information calls for it; rows and information kept per run in settings.decimation_by_information); RMS and residual analysis use every row",
+                self.opts.max_rows, self.target.floor_rows
+            ));
+        }
+        if !unstated.is_empty() {
+            self.warnings.push(format!(
+                "the residuals at the start values cannot be evaluated: {} fitted on every k-th row, the information kept not stated",
+                unstated.join(", ")
+            ));
+        }
+        let missed: Vec<String> = self
+            .ds
+            .runs
+            .iter()
+            .zip(&self.ctx.selections)
+            .filter_map(|(run, sel)| {
+                let sel = sel.as_ref()?;
+                let loss = sel.loss()?;
+                (!sel.met).then(|| format!("{} ({:.1} %)", run.id, 100.0 * loss))
+            })
+            .collect();
+        if !missed.is_empty() {
+            self.warnings.push(format!(
+                "the rows kept miss the {:.1} % information target (loss per run; information concentrated in rows closer than the decimation's spacing): {}",
+                100.0 * self.target.loss,
+                missed.join(", ")
             ));
         }
         if self.n_runs() < 2 {
@@ -151,6 +199,38 @@ impl<'a> Setup<'a> {
             self.candidates.push(e);
         }
     }
+}
+
+/// The model whose information decimation keeps: the baseline's free parameters at their
+/// start values and every effect that may be screened with its free parameters at its first
+/// probe (`crate::screen::probes`: the weakest primary value), so that the rows where only a
+/// candidate acts (leakage and pilot flow at the null, say) count as well.
+fn probe_model(
+    set0: &ParamSet,
+    not_screened: &BTreeMap<String, String>,
+    opts: &DiagnoseOptions,
+    p: &ehva_sim::Params,
+    is_fixed: &dyn Fn(&str) -> bool,
+) -> (EffectSet, ParamSet) {
+    let mut effects = EffectSet::NONE;
+    let mut set = set0.clone();
+    for e in Effect::ALL {
+        if not_screened.contains_key(e.name()) || opts.candidates.is_some_and(|c| !c.has(e)) {
+            continue;
+        }
+        let symbols = screen::free_effect_params(e, is_fixed);
+        let Some(values) = screen::probes(e, &symbols, p.F_t).into_iter().next() else {
+            continue;
+        };
+        if symbols.iter().any(|s| set.get(s).is_some()) {
+            continue;
+        }
+        if let Some(next) = screen::extend_set(&set, &symbols, &values) {
+            set = next;
+            effects.insert(e);
+        }
+    }
+    (effects, set)
 }
 
 fn symbol_fixed(ds: &Dataset, fixed: &BTreeMap<String, f64>, symbol: &str) -> bool {

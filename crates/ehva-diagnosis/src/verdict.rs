@@ -7,7 +7,7 @@ use std::time::Instant;
 use crate::baseline::Baseline;
 use crate::detect;
 use crate::final_model::FinalModel;
-use crate::report::{self, Candidate, Diagnosis};
+use crate::report::{self, Candidate, Diagnosis, RunDecimation};
 use crate::setup::Setup;
 use crate::step::Selection;
 
@@ -41,6 +41,7 @@ pub(crate) fn diagnosis(
     for (r, k) in ds.runs.iter().zip(&s.ctx.decimation) {
         decimation.insert(r.id.clone(), *k);
     }
+    let decimation_by_information = by_information(&s);
     Diagnosis {
         dataset: ds.meta.name.clone(),
         kind: ds.device.kind.to_string(),
@@ -70,12 +71,38 @@ pub(crate) fn diagnosis(
             max_refits: opts.max_refits,
             max_steps: opts.max_steps,
             decimation,
+            decimation_by_information,
             integrator_rtol: s.ctx.base.sim.rtol,
             baseline_starts: opts.baseline_starts,
         },
         warnings: s.warnings,
         elapsed_s: t0.elapsed().as_secs_f64(),
     }
+}
+
+/// The runs decimated by information, with the loss stated.
+fn by_information(s: &Setup) -> BTreeMap<String, RunDecimation> {
+    let mut out = BTreeMap::new();
+    for (r, sel) in s.ds.runs.iter().zip(&s.ctx.selections) {
+        let Some(sel) = sel else { continue };
+        out.insert(
+            r.id.clone(),
+            RunDecimation {
+                rows: sel.rows,
+                kept: sel.kept.len(),
+                max_gap: sel.max_gap,
+                rank: sel.rank,
+                share: sel.share,
+                pool_stride: sel.pool_stride,
+                information_min: sel.info_min,
+                information_max: sel.info_max,
+                loss: sel.loss(),
+                target_loss: s.target.loss,
+                fitted_share: sel.fitted_share,
+            },
+        );
+    }
+    out
 }
 
 /// Nothing selected and nothing ambiguous: how close the baseline is to the noise, and what

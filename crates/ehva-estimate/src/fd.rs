@@ -1,4 +1,11 @@
-//! Finite-difference Jacobians in the internal coordinates, one column per rayon task.
+//! Finite-difference Jacobians in the internal coordinates, one column per rayon task, and
+//! the seam for a problem's own Jacobian.
+//!
+//! [`jacobian`] first asks the problem for its analytic Jacobian ([`crate::problem::Problem::jacobian`],
+//! e.g. from forward sensitivities; chained to the internal coordinates by
+//! [`crate::problem::Objective`]) when [`FdOptions::analytic`] is set, and falls back to
+//! finite differences when the problem has none or its evaluation fails (the checked
+//! fallback: a wrong-sized or non-finite analytic Jacobian is an error, never used).
 //!
 //! Step for coordinate `j`: `h = rel * max(|z_j|, typ_j)` (linear) or `h = rel` (log, i.e. a
 //! relative step of the external value), rounded so that `z_j + h` is exact in floating
@@ -33,6 +40,9 @@ pub struct FdOptions {
     pub scheme: FdScheme,
     /// Relative step; `None` = `eps^(1/3)` (central) or `eps^(1/2)` (forward).
     pub rel_step: Option<f64>,
+    /// Use the problem's own Jacobian where it has one (finite differences otherwise);
+    /// `false` forces finite differences.
+    pub analytic: bool,
 }
 
 impl Default for FdOptions {
@@ -40,6 +50,7 @@ impl Default for FdOptions {
         FdOptions {
             scheme: FdScheme::Central,
             rel_step: None,
+            analytic: true,
         }
     }
 }
@@ -77,6 +88,15 @@ pub(crate) fn jacobian(
     cols: &[usize],
     opts: &FdOptions,
 ) -> Result<Jacobian, EvalError> {
+    if opts.analytic {
+        if let Some(Ok(matrix)) = obj.jacobian(z, r0, cols) {
+            // one evaluation of the model with its sensitivities
+            return Ok(Jacobian {
+                matrix,
+                evaluations: 1,
+            });
+        }
+    }
     let n = obj.n_res();
     let rel = opts.rel();
     let results: Vec<(Result<Vec<f64>, EvalError>, usize)> = cols
@@ -244,6 +264,7 @@ mod tests {
                 let opts = FdOptions {
                     scheme,
                     rel_step: None,
+                    analytic: true,
                 };
                 let j = jacobian(&Exp, &space, &z, &r0, &[0, 1], &opts).unwrap();
                 let err = (&j.matrix - &exact).abs().max();
@@ -260,6 +281,95 @@ mod tests {
         let j = jacobian(&Exp, &space, &z, &r0, &[1], &FdOptions::default()).unwrap();
         assert_eq!(j.matrix.ncols(), 1);
         assert_eq!(j.evaluations, 2);
+    }
+
+    /// The [`Exp`] model as a [`Problem`] in external values `(a, k)` with its own Jacobian;
+    /// `mode` 0: correct, 1: fails, 2: wrong number of columns, 3: wrong sign (to show that
+    /// the analytic path is the one taken).
+    struct ExpProblem {
+        mode: u8,
+    }
+    impl crate::problem::Problem for ExpProblem {
+        fn n_residuals(&self) -> usize {
+            5
+        }
+        fn residuals(&self, theta: &[f64], out: &mut [f64]) -> Result<(), EvalError> {
+            Exp.eval(&[theta[0], theta[1].ln()], out)
+        }
+        fn jacobian(
+            &self,
+            theta: &[f64],
+            _r: &[f64],
+            cols: &[usize],
+        ) -> Option<Result<Vec<Vec<f64>>, EvalError>> {
+            let (a, k) = (theta[0], theta[1]);
+            let col = |j: usize| -> Vec<f64> {
+                (0..5)
+                    .map(|i| {
+                        let t = i as f64 * 0.3;
+                        let e = (-k * t).exp();
+                        let d = if j == 0 { e } else { -a * t * e };
+                        if self.mode == 3 {
+                            -d
+                        } else {
+                            d
+                        }
+                    })
+                    .collect()
+            };
+            Some(match self.mode {
+                1 => Err(EvalError::Failed("no sensitivities".into())),
+                2 => Ok(vec![col(0)]),
+                _ => Ok(cols.iter().map(|&j| col(j)).collect()),
+            })
+        }
+    }
+
+    #[test]
+    fn the_problem_s_own_jacobian_is_chained_to_internal_coordinates_or_falls_back() {
+        use crate::params::{ParamSet, ParamSpec};
+        use crate::problem::Objective;
+        let set = ParamSet::new(vec![
+            ParamSpec::bounded("a", 2.0, 0.0, 10.0),
+            ParamSpec::bounded("k", 1.1, 0.01, 100.0).log(),
+        ])
+        .unwrap();
+        let z = set.to_internal(&set.free_values());
+        let space = set.space();
+        let exact = analytic(&z);
+        let fd_only = FdOptions {
+            analytic: false,
+            ..FdOptions::default()
+        };
+        for mode in 0..4 {
+            let problem = ExpProblem { mode };
+            let obj = Objective {
+                problem: &problem,
+                set: &set,
+            };
+            let mut r0 = vec![0.0; 5];
+            obj.eval(&z, &mut r0).unwrap();
+            let with = jacobian(&obj, &space, &z, &r0, &[0, 1], &FdOptions::default()).unwrap();
+            let fd = jacobian(&obj, &space, &z, &r0, &[0, 1], &fd_only).unwrap();
+            assert_eq!(fd.evaluations, 4);
+            assert!((&fd.matrix - &exact).abs().max() < 1e-8);
+            let err = (&with.matrix - &exact).abs().max();
+            match mode {
+                0 => assert!(with.evaluations == 1 && err < 1e-14, "{err}"),
+                1 | 2 => assert!(with.evaluations == 4 && err < 1e-8, "{mode}: {err}"),
+                _ => assert!(with.evaluations == 1 && err > 0.1, "{err}"),
+            }
+        }
+        // a subset of columns, in the order asked
+        let problem = ExpProblem { mode: 0 };
+        let obj = Objective {
+            problem: &problem,
+            set: &set,
+        };
+        let mut r0 = vec![0.0; 5];
+        obj.eval(&z, &mut r0).unwrap();
+        let j = jacobian(&obj, &space, &z, &r0, &[1], &FdOptions::default()).unwrap();
+        assert!((j.matrix.column(0) - exact.column(1)).abs().max() < 1e-14);
     }
 
     #[test]

@@ -4,9 +4,9 @@
 use crate::error::{EvalError, FitError};
 use crate::fd::{self, FdOptions, FdScheme};
 use crate::lm::{self, LmOptions, LmOutcome};
-use crate::multistart::{self, MultiStartOptions, MultiStartSummary};
+use crate::multistart::{self, MultiStartOptions, MultiStartSummary, Screened, StartRuns};
 use crate::params::{ParamSet, ParamSpec, Scale, Space};
-use crate::problem::{Block, Objective, Problem};
+use crate::problem::{Block, Objective, Problem, Residuals};
 use crate::profile::{Profile, ProfileEnd, ProfileJob, ProfileOptions, Threshold};
 use crate::stats::{normal_quantile, student_t_quantile};
 use crate::uncertainty::{self, BlockReport, CovAnalysis};
@@ -48,16 +48,26 @@ impl Default for FitOptions {
     }
 }
 
-/// Pipeline stage reported to a progress callback.
+/// Pipeline stage reported to a progress callback, and what its units count.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Phase {
+    /// The single local run: LM iterations out of its iteration limit.
     LocalFit,
+    /// The screening runs of a screened multi-start: LM iterations, each run budgeted at the
+    /// screening iteration limit.
+    Screening,
+    /// The multi-start's full runs (the polished ones, when screened): LM iterations, each
+    /// run budgeted at the iteration limit.
     MultiStart,
+    /// Parameters profiled.
     Profile,
 }
 
 /// Progress: `done` of `total` units of `phase` finished (calls may come from any thread).
+/// In the LM phases a run that stops before its iteration limit is counted in full as it
+/// stops, so `done` reaches `total` when the phase ends and the rate gives an upper bound of
+/// the time left.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Progress {
     pub phase: Phase,
@@ -168,7 +178,8 @@ pub struct FitResult {
     pub converged: bool,
     pub iterations: usize,
     pub status: String,
-    /// Residual evaluations of the whole fit (all starts, final Jacobian, profiles).
+    /// Residual evaluations of the whole fit (all starts, their screening on the cheap
+    /// objective included, final Jacobian, profiles).
     pub evaluations: usize,
     pub blocks: Vec<BlockReport>,
     pub multistart: Option<MultiStartSummary>,
@@ -255,11 +266,18 @@ pub fn fit_with_progress(
 
 /// The error of a multi-start in which no start could be evaluated, carrying the first
 /// start's failure (whatever the problem's [`EvalError`] names), not only the count.
-fn all_starts_failed(runs: &[Result<LmOutcome, EvalError>]) -> FitError {
-    let (first_start, first) = runs
-        .iter()
-        .enumerate()
-        .find_map(|(i, r)| r.as_ref().err().map(|e| (i, e.clone())))
+fn all_starts_failed(sr: &StartRuns) -> FitError {
+    let runs = &sr.runs;
+    let screen_err = |i: usize| {
+        sr.screened
+            .as_ref()
+            .and_then(|sc| sc.runs[i].as_ref().err())
+    };
+    let (first_start, first) = (0..runs.len())
+        .find_map(|i| match &runs[i] {
+            Some(Err(e)) => Some((i, e.clone())),
+            _ => screen_err(i).map(|e| (i, e.clone())),
+        })
         .unwrap_or((0, EvalError::Failed("no start point".into())));
     FitError::AllStartsFailed {
         n: runs.len(),
@@ -289,6 +307,9 @@ fn check_options(o: &FitOptions) -> Result<(), FitError> {
         if ms.cluster_tol.is_nan() || ms.cluster_tol <= 0.0 {
             return bad("cluster_tol must be positive");
         }
+        if ms.polish == Some(0) {
+            return bad("multi-start polishing no start");
+        }
     }
     Ok(())
 }
@@ -304,11 +325,11 @@ fn fit_inner(
 ) -> Result<FitResult, FitError> {
     let setup = Setup::new(problem, params)?;
     let local = local_runs(&setup, opts, progress)?;
-    let opt = local.runs[local.best]
-        .as_ref()
-        .expect("best run is Ok")
-        .clone();
-    let mut evaluations = local.evaluations();
+    let opt = match &local.runs.runs[local.best] {
+        Some(Ok(o)) => o.clone(),
+        _ => unreachable!("the best run is a full run that could be evaluated"),
+    };
+    let mut evaluations = local.runs.evaluations();
     let at_opt = AtOptimum::new(&setup, &opt, &opts.lm)?;
     evaluations += at_opt.evaluations;
     let unc = Uncertainty::new(&setup, &opt, &at_opt, opts);
@@ -401,14 +422,8 @@ impl<'a> Setup<'a> {
 /// Stage 1: the local runs, from their start points, and the index of the best.
 struct LocalRuns {
     starts: Vec<Vec<f64>>,
-    runs: Vec<Result<LmOutcome, EvalError>>,
+    runs: StartRuns,
     best: usize,
-}
-
-impl LocalRuns {
-    fn evaluations(&self) -> usize {
-        self.runs.iter().flatten().map(|o| o.evaluations).sum()
-    }
 }
 
 fn local_runs(
@@ -424,7 +439,54 @@ fn local_runs(
     Ok(LocalRuns { starts, runs, best })
 }
 
-type Starts = (Vec<Vec<f64>>, Vec<Result<LmOutcome, EvalError>>);
+type Starts = (Vec<Vec<f64>>, StartRuns);
+
+/// Reports LM iterations of a phase in which every run is budgeted `budget` iterations.
+struct IterationTicker<'a> {
+    phase: Phase,
+    budget: usize,
+    total: usize,
+    done: AtomicUsize,
+    progress: &'a (dyn Fn(Progress) + Sync),
+}
+
+impl<'a> IterationTicker<'a> {
+    /// Announces the phase (`done = 0`) of `runs` runs.
+    fn start(
+        phase: Phase,
+        runs: usize,
+        budget: usize,
+        progress: &'a (dyn Fn(Progress) + Sync),
+    ) -> Self {
+        let t = IterationTicker {
+            phase,
+            budget,
+            total: runs * budget,
+            done: AtomicUsize::new(0),
+            progress,
+        };
+        t.add(0);
+        t
+    }
+
+    fn add(&self, n: usize) {
+        let d = self.done.fetch_add(n, Ordering::Relaxed) + n;
+        (self.progress)(Progress {
+            phase: self.phase,
+            done: d.min(self.total),
+            total: self.total,
+        });
+    }
+
+    fn iteration(&self) {
+        self.add(1);
+    }
+
+    /// A run stopped after `iterations`: the rest of its budget counts as done.
+    fn run_done(&self, iterations: usize) {
+        self.add(self.budget.saturating_sub(iterations));
+    }
+}
 
 /// One run from the parameter set's values; a failure at the start is the fit's error.
 fn single_start(
@@ -432,22 +494,21 @@ fn single_start(
     lm_opts: &LmOptions,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<Starts, FitError> {
-    progress(Progress {
-        phase: Phase::LocalFit,
-        done: 0,
-        total: 1,
-    });
-    let out = lm::minimize(&s.obj, &s.space, &s.z0, &vec![false; s.p], lm_opts)
-        .map_err(FitError::InitialEval)?;
-    progress(Progress {
-        phase: Phase::LocalFit,
-        done: 1,
-        total: 1,
-    });
-    Ok((vec![s.z0.clone()], vec![Ok(out)]))
+    let ticker = IterationTicker::start(Phase::LocalFit, 1, lm_opts.max_iterations, progress);
+    let out = lm::minimize_observed(&s.obj, &s.space, &s.z0, &vec![false; s.p], lm_opts, &|| {
+        ticker.iteration()
+    })
+    .map_err(FitError::InitialEval)?;
+    ticker.run_done(out.iterations);
+    let runs = StartRuns {
+        runs: vec![Some(Ok(out))],
+        screened: None,
+    };
+    Ok((vec![s.z0.clone()], runs))
 }
 
-/// One run per multi-start point (in parallel; the box must be bounded to sample it).
+/// The multi-start (the box must be bounded to sample it): every start to convergence, or
+/// screened and the best polished ([`multistart`] module docs).
 fn multi_start(
     s: &Setup,
     ms: &MultiStartOptions,
@@ -460,36 +521,154 @@ fn multi_start(
         }
     }
     let starts = multistart::start_points(&s.z0, &s.space, ms);
-    let total = starts.len();
-    progress(Progress {
-        phase: Phase::MultiStart,
-        done: 0,
-        total,
-    });
-    let done = AtomicUsize::new(0);
-    let tick = || {
-        let d = done.fetch_add(1, Ordering::Relaxed) + 1;
-        progress(Progress {
-            phase: Phase::MultiStart,
-            done: d,
-            total,
-        });
+    let runs = match ms.polish {
+        None => {
+            let t = IterationTicker::start(
+                Phase::MultiStart,
+                starts.len(),
+                lm_opts.max_iterations,
+                progress,
+            );
+            let runs = multistart::run_starts(
+                &s.obj,
+                &s.space,
+                &starts,
+                lm_opts,
+                &|| t.iteration(),
+                &|it| t.run_done(it),
+            );
+            StartRuns {
+                runs: runs.into_iter().map(Some).collect(),
+                screened: None,
+            }
+        }
+        Some(k) => screen_and_polish(s, ms, k, &starts, lm_opts, progress),
     };
-    let runs = multistart::run_starts(&s.obj, &s.space, &starts, lm_opts, &tick);
     Ok((starts, runs))
 }
 
-/// The lowest-cost run (the first of equal costs).
-fn best_run(runs: &[Result<LmOutcome, EvalError>]) -> Result<usize, FitError> {
+/// Screens every start on the problem's screening objective, then polishes the `k` best on
+/// the full problem from where their screening ended.
+fn screen_and_polish(
+    s: &Setup,
+    ms: &MultiStartOptions,
+    k: usize,
+    starts: &[Vec<f64>],
+    lm_opts: &LmOptions,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> StartRuns {
+    let cheap = s.obj.problem.screening();
+    let cheap_obj = cheap.as_deref().map(|problem| Objective {
+        problem,
+        set: s.params,
+    });
+    let screen_obj: &dyn Residuals = match &cheap_obj {
+        Some(o) => o,
+        None => &s.obj,
+    };
+    let screen_opts = LmOptions {
+        max_iterations: ms.screen_iterations,
+        ..lm_opts.clone()
+    };
+    let t = IterationTicker::start(
+        Phase::Screening,
+        starts.len(),
+        ms.screen_iterations,
+        progress,
+    );
+    let screened = multistart::run_starts(
+        screen_obj,
+        &s.space,
+        starts,
+        &screen_opts,
+        &|| t.iteration(),
+        &|it| t.run_done(it),
+    );
+    // the best `k` first; while the best polished run has not converged (an iteration
+    // limit on a slow valley), the next `k` in screened order, until one has or all are
+    let order = multistart::polish_order(&screened, usize::MAX);
+    let mut runs: Vec<Option<Result<LmOutcome, EvalError>>> = vec![None; starts.len()];
+    for batch in order.chunks(k) {
+        let reused = cheap_obj.is_some();
+        for (i, out) in polish(s, &screened, batch, reused, lm_opts, progress) {
+            runs[i] = Some(out);
+        }
+        if best_polished_converged(&runs) {
+            break;
+        }
+    }
+    StartRuns {
+        runs,
+        screened: Some(Screened {
+            runs: screened,
+            cheap_objective: cheap_obj.is_some(),
+            iterations: ms.screen_iterations,
+        }),
+    }
+}
+
+/// Polishes the screened starts `batch` on the full problem from where their screening
+/// ended (in parallel); a screening run already converged on the full problem is its own.
+fn polish(
+    s: &Setup,
+    screened: &[Result<LmOutcome, EvalError>],
+    batch: &[usize],
+    cheap_objective: bool,
+    lm_opts: &LmOptions,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Vec<(usize, Result<LmOutcome, EvalError>)> {
+    let t = IterationTicker::start(
+        Phase::MultiStart,
+        batch.len(),
+        lm_opts.max_iterations,
+        progress,
+    );
+    let fixed = vec![false; s.p];
+    batch
+        .par_iter()
+        .map(|&i| {
+            let sc = screened[i].as_ref().expect("polished runs screened");
+            if multistart::is_reused(cheap_objective, sc) {
+                t.run_done(0);
+                return (i, Ok(sc.clone()));
+            }
+            let out =
+                lm::minimize_observed(&s.obj, &s.space, &sc.z, &fixed, lm_opts, &|| t.iteration());
+            t.run_done(out.as_ref().map_or(0, |o| o.iterations));
+            (i, out)
+        })
+        .collect()
+}
+
+/// Whether the lowest-cost polished run (the one [`best_run`] takes) has converged.
+fn best_polished_converged(runs: &[Option<Result<LmOutcome, EvalError>>]) -> bool {
     runs.iter()
+        .filter_map(|r| match r {
+            Some(Ok(o)) => Some(o),
+            _ => None,
+        })
+        .fold(None, |acc: Option<&LmOutcome>, o| match acc {
+            Some(b) if b.cost <= o.cost => acc,
+            _ => Some(o),
+        })
+        .is_some_and(|o| o.status.converged())
+}
+
+/// The lowest-cost full run (the first of equal costs).
+fn best_run(sr: &StartRuns) -> Result<usize, FitError> {
+    sr.runs
+        .iter()
         .enumerate()
-        .filter_map(|(i, r)| r.as_ref().ok().map(|o| (i, o.cost)))
+        .filter_map(|(i, r)| match r {
+            Some(Ok(o)) => Some((i, o.cost)),
+            _ => None,
+        })
         .fold(None, |acc: Option<(usize, f64)>, (i, c)| match acc {
             Some((_, bc)) if bc <= c => acc,
             _ => Some((i, c)),
         })
         .map(|(i, _)| i)
-        .ok_or_else(|| all_starts_failed(runs))
+        .ok_or_else(|| all_starts_failed(sr))
 }
 
 /// Stage 2: the Jacobian at the optimum (central differences, all free columns) and which
@@ -510,6 +689,7 @@ impl AtOptimum {
         let fd_final = FdOptions {
             scheme: FdScheme::Central,
             rel_step: lm_opts.fd.rel_step,
+            analytic: lm_opts.fd.analytic,
         };
         let jac = fd::jacobian(&s.obj, &s.space, z, &opt.r, &all, &fd_final)
             .map_err(FitError::JacobianAtOptimum)?;
@@ -689,6 +869,10 @@ fn profiles(
                 lm: &opts.lm,
                 opts: &opts.profile,
                 tangent: unc.tangent(j),
+                // the crossing of the local quadratic model: sqrt(q) standard errors
+                predicted: unc.probe_se[j]
+                    .is_finite()
+                    .then(|| unc.probe_se[j] * unc.quantile.sqrt()),
             };
             let h0 = if unc.probe_se[j].is_finite() {
                 unc.probe_se[j]

@@ -154,6 +154,9 @@ fn linear_least_squares_equals_the_closed_form() {
             (hi - (beta[c] + tq * se)).abs() < 1e-4 * se,
             "{key} hi {hi}"
         );
+        // the local quadratic model is exact: one re-optimisation per side
+        let prof = r.detail(key).unwrap().profile.as_ref().unwrap();
+        assert_eq!(prof.points.len(), 3, "{key}: {:?}", prof.points);
     }
     for a in 0..3 {
         for b in 0..3 {
@@ -282,7 +285,8 @@ fn log_scale_parameter_across_decades() {
     assert!(lo < k && k < hi && (hi - lo) < 0.2 * k);
     // the delta-method error is the log-space error times the value
     let prof = r.detail("k").unwrap().profile.as_ref().unwrap();
-    assert!(prof.points.len() >= 5);
+    assert!(prof.points.len() >= 3);
+    assert!(prof.lower.crossed().is_some() && prof.upper.crossed().is_some());
     assert!(prof.points.windows(2).all(|w| w[0].value <= w[1].value));
 }
 
@@ -435,19 +439,24 @@ fn multistart_finds_the_global_minimum_a_single_start_misses() {
         },
     )
     .unwrap();
-    let multi = fit(
-        &prob,
-        &params,
-        &FitOptions {
-            multistart: Some(MultiStartOptions {
-                n_starts: 16,
-                seed: 4,
-                ..MultiStartOptions::default()
-            }),
-            ..FitOptions::default()
-        },
-    )
-    .unwrap();
+    let multi_with = |polish| {
+        fit(
+            &prob,
+            &params,
+            &FitOptions {
+                multistart: Some(MultiStartOptions {
+                    n_starts: 16,
+                    seed: 4,
+                    polish,
+                    ..MultiStartOptions::default()
+                }),
+                ..FitOptions::default()
+            },
+        )
+        .unwrap()
+    };
+    // every start to convergence
+    let multi = multi_with(None);
     let w = multi.value("w").unwrap();
     assert!((w - 3.0).abs() < 0.01, "multi-start w {w}");
     assert!(
@@ -474,6 +483,22 @@ fn multistart_finds_the_global_minimum_a_single_start_misses() {
     let [lo, hi] = ms.equivalent_spread["w"];
     assert!(hi - lo < 0.01);
     assert!(covers(multi.ci95["w"], 3.0));
+    assert!(ms.screening.is_none() && ms.starts.iter().all(|s| s.screen.is_none()));
+    // the default screens and polishes one: the same minimum, the local minima seen in
+    // screening
+    let screened = multi_with(MultiStartOptions::default().polish);
+    assert!((screened.value("w").unwrap() - w).abs() < 1e-3 * multi.stderr["w"].unwrap());
+    let sc = screened.multistart.as_ref().unwrap();
+    let scr = sc.screening.as_ref().unwrap();
+    assert_eq!((scr.n_screened, scr.polished.len()), (17, 1));
+    assert!(!scr.cheap_objective);
+    assert!(
+        scr.clusters.len() >= 2,
+        "screened minima: {}",
+        scr.clusters.len()
+    );
+    assert_eq!(sc.clusters.len(), 1);
+    assert!(screened.evaluations < multi.evaluations);
 }
 
 #[test]
@@ -646,13 +671,45 @@ fn input_errors_and_progress() {
     };
     let r = fit_with_progress(&prob, &exp3_params([1.0, 1.0, 0.0]), &opts, &cb).unwrap();
     let seen = seen.into_inner().unwrap();
-    let ms_done = seen.iter().filter(|p| p.phase == Phase::MultiStart).count();
-    let pr_done = seen.iter().filter(|p| p.phase == Phase::Profile).count();
-    // one call as each phase starts, then one per finished unit
-    assert_eq!((ms_done, pr_done), (5, 4));
-    assert!(seen
+    let ms = r.multistart.as_ref().unwrap();
+    let screen_its: usize = ms
+        .starts
         .iter()
-        .any(|p| p.phase == Phase::Profile && p.done == 3 && p.total == 3));
+        .map(|s| s.screen.as_ref().unwrap().iterations)
+        .sum();
+    // a converged screening run on the problem itself is its own polished run
+    let polish_its: usize = ms
+        .starts
+        .iter()
+        .filter(|s| !s.screen.as_ref().unwrap().converged)
+        .map(|s| s.iterations)
+        .sum();
+    let lm_max = LmOptions::default().max_iterations;
+    let screen_budget = MultiStartOptions::default().screen_iterations;
+    for (phase, total, iterations) in [
+        (Phase::Screening, 4 * screen_budget, screen_its),
+        (Phase::MultiStart, lm_max, polish_its),
+        (Phase::Profile, 3, 0),
+    ] {
+        let calls: Vec<&Progress> = seen.iter().filter(|p| p.phase == phase).collect();
+        assert!(calls.iter().all(|p| p.total == total && p.done <= total));
+        assert_eq!(calls.iter().map(|p| p.done).max(), Some(total), "{phase:?}");
+        if phase != Phase::Profile {
+            // one call as the phase starts, one per LM iteration, one as each run stops
+            let runs = total
+                / if phase == Phase::Screening {
+                    screen_budget
+                } else {
+                    lm_max
+                };
+            assert_eq!(calls.len(), 1 + iterations + runs, "{phase:?}");
+        } else {
+            assert_eq!(calls.len(), 4);
+        }
+    }
+    let first = |ph| seen.iter().position(|p| p.phase == ph).unwrap();
+    assert!(first(Phase::Screening) < first(Phase::MultiStart));
+    assert!(first(Phase::MultiStart) < first(Phase::Profile));
     // fixed parameters are reported at their values; blocks at the optimum
     assert_eq!(r.parameters.len(), 3);
     assert!(r.evaluations > 100);
@@ -729,4 +786,266 @@ fn stopping_early_is_flagged_and_the_profile_notices_the_lower_cost() {
         "{:?}",
         r.flags
     );
+}
+
+/// Two minima in `x`, at `x = -1` (cost `4 tilt^2`) and `x = +1` (cost 0 without noise),
+/// `y` a well-determined second parameter. The screening stand-in perturbs the residuals
+/// (as a coarse integrator would) and counts its evaluations, as the full problem does.
+struct TwoWells {
+    tilt: f64,
+    cheap: bool,
+    full_evals: std::sync::atomic::AtomicUsize,
+    cheap_evals: std::sync::atomic::AtomicUsize,
+}
+
+impl TwoWells {
+    fn new(cheap: bool) -> Self {
+        TwoWells {
+            tilt: 0.3,
+            cheap,
+            full_evals: Default::default(),
+            cheap_evals: Default::default(),
+        }
+    }
+}
+
+struct CheapWells<'a>(&'a TwoWells);
+
+fn wells(tilt: f64, th: &[f64], out: &mut [f64]) {
+    let (x, y) = (th[0], th[1]);
+    out[0] = 10.0 * (x * x - 1.0);
+    out[1] = tilt * (x - 1.0);
+    out[2] = 5.0 * (y - 0.5 * x);
+    out[3] = 0.01;
+}
+
+impl Problem for TwoWells {
+    fn n_residuals(&self) -> usize {
+        4
+    }
+    fn residuals(&self, theta: &[f64], out: &mut [f64]) -> Result<(), EvalError> {
+        self.full_evals
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        wells(self.tilt, theta, out);
+        Ok(())
+    }
+    fn screening(&self) -> Option<Box<dyn Problem + '_>> {
+        self.cheap
+            .then(|| Box::new(CheapWells(self)) as Box<dyn Problem + '_>)
+    }
+}
+
+impl Problem for CheapWells<'_> {
+    fn n_residuals(&self) -> usize {
+        4
+    }
+    fn residuals(&self, theta: &[f64], out: &mut [f64]) -> Result<(), EvalError> {
+        self.0
+            .cheap_evals
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        wells(self.0.tilt, theta, out);
+        out[0] += 1e-3 * (37.0 * theta[0]).sin();
+        Ok(())
+    }
+}
+
+fn wells_fit(prob: &TwoWells, polish: Option<usize>, threads: usize) -> FitResult {
+    let params = ParamSet::new(vec![
+        ParamSpec::bounded("x", -1.2, -2.0, 2.0),
+        ParamSpec::bounded("y", 0.0, -3.0, 3.0),
+    ])
+    .unwrap();
+    let opts = FitOptions {
+        threads: Some(threads),
+        multistart: Some(MultiStartOptions {
+            n_starts: 12,
+            seed: 5,
+            polish,
+            screen_iterations: 30,
+            ..MultiStartOptions::default()
+        }),
+        profile: ProfileOptions {
+            enabled: false,
+            ..ProfileOptions::default()
+        },
+        ..FitOptions::default()
+    };
+    fit(prob, &params, &opts).unwrap()
+}
+
+#[test]
+fn screening_finds_both_minima_and_polishing_keeps_the_best() {
+    use std::sync::atomic::Ordering::Relaxed;
+    let prob = TwoWells::new(true);
+    let r = wells_fit(&prob, Some(1), 2);
+    // the initial point lies in the worse well; the screening finds the better one
+    assert!(
+        (r.value("x").unwrap() - 1.0).abs() < 1e-4,
+        "{:?}",
+        r.parameters
+    );
+    let ms = r.multistart.as_ref().unwrap();
+    let sc = ms.screening.as_ref().unwrap();
+    assert!(sc.cheap_objective);
+    assert_eq!((ms.n_starts, sc.n_screened, sc.polished.len()), (13, 13, 1));
+    let xs: Vec<f64> = sc.clusters.iter().map(|c| c.parameters["x"]).collect();
+    assert_eq!(sc.clusters.len(), 2, "screened minima at x = {xs:?}");
+    assert!(xs[0] > 0.9 && xs[1] < -0.9, "{xs:?}");
+    assert_eq!(ms.clusters.len(), 1);
+    assert_eq!(ms.best_start, sc.polished[0]);
+    let polished: Vec<usize> = ms
+        .starts
+        .iter()
+        .filter(|s| s.screen.as_ref().unwrap().polished)
+        .map(|s| s.index)
+        .collect();
+    assert_eq!(polished, sc.polished);
+    assert!(ms
+        .starts
+        .iter()
+        .filter(|s| !polished.contains(&s.index))
+        .all(|s| s.cost.is_none() && s.screen.as_ref().unwrap().cost.is_some()));
+    // the screening ran on the stand-in, only the polish and the final Jacobian on the
+    // problem
+    let (full, cheap) = (
+        prob.full_evals.load(Relaxed),
+        prob.cheap_evals.load(Relaxed),
+    );
+    assert!(cheap > 5 * full, "cheap {cheap}, full {full}");
+    assert_eq!(r.evaluations, full + cheap);
+
+    // polishing every screened start keeps both minima, the best chosen: the same optimum
+    let all = wells_fit(&TwoWells::new(true), Some(13), 2);
+    let ms2 = all.multistart.as_ref().unwrap();
+    assert_eq!(ms2.clusters.len(), 2);
+    assert_eq!(ms2.clusters[0].cost, all.cost);
+    assert!((all.value("x").unwrap() - r.value("x").unwrap()).abs() < 1e-6);
+    // without a stand-in, the screening runs on the problem with the iteration budget
+    let own = TwoWells::new(false);
+    let o = wells_fit(&own, Some(1), 2);
+    assert!((o.value("x").unwrap() - 1.0).abs() < 1e-4);
+    assert_eq!(own.cheap_evals.load(Relaxed), 0);
+    assert_eq!(o.evaluations, own.full_evals.load(Relaxed));
+    assert!(
+        !o.multistart
+            .as_ref()
+            .unwrap()
+            .screening
+            .as_ref()
+            .unwrap()
+            .cheap_objective
+    );
+}
+
+#[test]
+fn screened_multistart_is_deterministic_across_thread_counts() {
+    let a = wells_fit(&TwoWells::new(true), Some(2), 1);
+    let b = wells_fit(&TwoWells::new(true), Some(2), 2);
+    let c = wells_fit(&TwoWells::new(true), Some(2), 2);
+    let ja = serde_json::to_string(&a).unwrap();
+    assert_eq!(ja, serde_json::to_string(&b).unwrap());
+    assert_eq!(ja, serde_json::to_string(&c).unwrap());
+    // the start points do not depend on the screening
+    let none = wells_fit(&TwoWells::new(true), None, 2);
+    let starts = |r: &FitResult| -> Vec<Vec<f64>> {
+        let ms = r.multistart.as_ref().unwrap();
+        ms.starts.iter().map(|s| s.start.clone()).collect()
+    };
+    assert_eq!(starts(&a), starts(&none));
+    assert!(matches!(
+        fit(
+            &TwoWells::new(true),
+            &ParamSet::new(vec![
+                ParamSpec::bounded("x", 0.0, -2.0, 2.0),
+                ParamSpec::bounded("y", 0.0, -3.0, 3.0)
+            ])
+            .unwrap(),
+            &FitOptions {
+                multistart: Some(MultiStartOptions {
+                    polish: Some(0),
+                    ..MultiStartOptions::default()
+                }),
+                ..FitOptions::default()
+            }
+        ),
+        Err(FitError::InvalidOption(_))
+    ));
+}
+
+/// `prob` with parameter `c` pinned at `v` (the free parameters are the others).
+struct Pinned<'a> {
+    inner: &'a Curve,
+    c: usize,
+    v: f64,
+}
+
+impl Problem for Pinned<'_> {
+    fn n_residuals(&self) -> usize {
+        self.inner.n_residuals()
+    }
+    fn residuals(&self, theta: &[f64], out: &mut [f64]) -> Result<(), EvalError> {
+        let mut full = theta.to_vec();
+        full.insert(self.c, self.v);
+        self.inner.residuals(&full, out)
+    }
+}
+
+/// The profile's interval ends agree with the crossings of the exact profile (the others
+/// re-fitted tightly at each value, crossing found by bisection) within 1 % of the distance
+/// from the estimate: the predicted first point and the Newton steps change only where
+/// within its tolerance the crossing is taken.
+#[test]
+fn profile_ends_match_a_bisected_exact_profile() {
+    let mut rng = Rng::seed(77);
+    let n = 40;
+    let prob = curve(
+        exp3,
+        &[2.0, 0.8, 0.3],
+        grid(n, 4.0),
+        0.05,
+        &white(&mut rng, n),
+    );
+    let params = exp3_params([1.5, 1.2, 0.0]);
+    let r = fit(&prob, &params, &FitOptions::default()).unwrap();
+    let tight = LmOptions {
+        ftol: 1e-14,
+        ..LmOptions::default()
+    };
+    for (c, key) in ["A", "k", "c"].iter().enumerate() {
+        // the exact profile at value v of parameter c, from the estimate
+        let prof_ds = |v: f64| {
+            let specs: Vec<ParamSpec> = params
+                .specs()
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| *i != c)
+                .map(|(_, s)| {
+                    let mut s = s.clone();
+                    s.value = r.value(&s.symbol).unwrap();
+                    s
+                })
+                .collect();
+            let set = ParamSet::new(specs).unwrap();
+            let pinned = Pinned { inner: &prob, c, v };
+            least_squares(&pinned, &set, &tight).unwrap().cost - r.cost
+        };
+        let est = r.value(key).unwrap();
+        let [lo, hi] = r.ci95[*key];
+        for end in [lo.unwrap(), hi.unwrap()] {
+            // bracket [estimate, 2 x the reported distance], bisected on the threshold
+            let (mut a, mut b) = (est, est + 2.0 * (end - est));
+            assert!(prof_ds(b) > r.profile_threshold, "{key}: no bracket");
+            for _ in 0..50 {
+                let m = 0.5 * (a + b);
+                if prof_ds(m) < r.profile_threshold {
+                    a = m;
+                } else {
+                    b = m;
+                }
+            }
+            let exact = 0.5 * (a + b);
+            let err = (end - exact).abs() / (exact - est).abs();
+            assert!(err < 0.01, "{key}: end {end} vs exact {exact} ({err:.2e})");
+        }
+    }
 }

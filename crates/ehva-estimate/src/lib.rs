@@ -23,8 +23,10 @@
 //!   Jacobians ([`fd`]) by central (or forward) differences with relative steps, columns in
 //!   parallel (rayon), never stepping outside the box.
 //! * **Multi-start** ([`multistart`]): Latin hypercube over the internal box (log parameters
-//!   sampled log-uniformly), seeded by `ehva_estimate::rng::Rng`, starts in parallel; the best
-//!   optimum plus clusters of distinct minima, cost range and parameter spread.
+//!   sampled log-uniformly), seeded by `ehva_estimate::rng::Rng`, starts in parallel; by
+//!   default screened (a few iterations each on the problem's cheap objective,
+//!   [`Problem::screening`]) and only the best polished; the best optimum plus clusters of
+//!   distinct minima (screened and polished), cost range and parameter spread.
 //! * **Effective sample size**: per block, the lag-1 autocorrelation `rho` of the residuals at
 //!   the optimum gives `n_eff,b = n_b (1 - rho)/(1 + rho)` clamped to `[1, n_b]` (AR(1)
 //!   variance inflation); `n_eff = sum_b n_eff,b` (residuals outside blocks count 1 each).
@@ -81,7 +83,10 @@ pub use fit::{
     Phase, Progress, Side, SymMatrix,
 };
 pub use lm::{LmOptions, LmStatus};
-pub use multistart::{MultiStartOptions, MultiStartSummary, OptimumCluster, StartRecord};
+pub use multistart::{
+    MultiStartOptions, MultiStartSummary, OptimumCluster, ScreenRecord, ScreeningSummary,
+    StartRecord,
+};
 pub use params::{ParamSet, ParamSpec, Scale};
 pub use problem::{Block, Problem};
 pub use profile::{Profile, ProfileEnd, ProfileOptions, ProfilePoint, Threshold};

@@ -125,9 +125,52 @@ pub(crate) fn minimize(
     fixed: &[bool],
     opts: &LmOptions,
 ) -> Result<LmOutcome, EvalError> {
-    let mut run = Run::start(obj, space, z0, fixed, opts)?;
+    minimize_observed(obj, space, z0, fixed, opts, &|| {})
+}
+
+/// [`minimize`], calling `on_iteration` after every outer iteration (a Jacobian and its
+/// damped steps), for progress reports.
+pub(crate) fn minimize_observed(
+    obj: &dyn Residuals,
+    space: &Space,
+    z0: &[f64],
+    fixed: &[bool],
+    opts: &LmOptions,
+    on_iteration: &dyn Fn(),
+) -> Result<LmOutcome, EvalError> {
+    run_from(obj, space, z0, None, fixed, opts, on_iteration)
+}
+
+/// [`minimize`] from `z0` whose residuals `r0` the caller has already evaluated (used when
+/// `z0` lies in the box; a point outside it is projected and evaluated again).
+pub(crate) fn minimize_from(
+    obj: &dyn Residuals,
+    space: &Space,
+    z0: &[f64],
+    r0: Vec<f64>,
+    fixed: &[bool],
+    opts: &LmOptions,
+) -> Result<LmOutcome, EvalError> {
+    run_from(obj, space, z0, Some(r0), fixed, opts, &|| {})
+}
+
+fn run_from(
+    obj: &dyn Residuals,
+    space: &Space,
+    z0: &[f64],
+    r0: Option<Vec<f64>>,
+    fixed: &[bool],
+    opts: &LmOptions,
+    on_iteration: &dyn Fn(),
+) -> Result<LmOutcome, EvalError> {
+    let mut run = Run::start(obj, space, z0, r0, fixed, opts)?;
     let status = loop {
-        if let Some(status) = run.iterate() {
+        let before = run.iterations;
+        let stop = run.iterate();
+        if run.iterations > before {
+            on_iteration();
+        }
+        if let Some(status) = stop {
             break status;
         }
     };
@@ -194,6 +237,7 @@ impl<'a> Run<'a> {
         obj: &'a dyn Residuals,
         space: &'a Space,
         z0: &[f64],
+        r0: Option<Vec<f64>>,
         fixed: &[bool],
         opts: &'a LmOptions,
     ) -> Result<Self, EvalError> {
@@ -201,8 +245,14 @@ impl<'a> Run<'a> {
         let n = obj.n_res();
         let mut z = z0.to_vec();
         space.clamp(&mut z);
-        let mut r = vec![0.0; n];
-        obj.eval(&z, &mut r)?;
+        let (r, evaluations) = match r0 {
+            Some(r) if z == z0 && r.len() == n => (r, 0),
+            _ => {
+                let mut r = vec![0.0; n];
+                obj.eval(&z, &mut r)?;
+                (r, 1)
+            }
+        };
         let cost = sum_sq(&r);
         Ok(Run {
             obj,
@@ -211,7 +261,7 @@ impl<'a> Run<'a> {
             z,
             r,
             cost,
-            evaluations: 1,
+            evaluations,
             iterations: 0,
             cols: (0..m).filter(|&j| !fixed[j]).collect(),
             diag: vec![0.0f64; m],

@@ -1,5 +1,16 @@
-//! Multi-start: a Latin hypercube of starting points over the internal box, one local
-//! Levenberg-Marquardt run per point (in parallel), and a summary of the local optima.
+//! Multi-start: a Latin hypercube of starting points over the internal box, local
+//! Levenberg-Marquardt runs from them (in parallel), and a summary of the local optima.
+//!
+//! **Screen, then polish** ([`MultiStartOptions::polish`]): most starts of a wide box lie far
+//! from the minimum and spend most of a full run's iterations getting near it. So every start
+//! first runs at most [`MultiStartOptions::screen_iterations`] iterations on the problem's
+//! cheap screening objective ([`crate::Problem::screening`]: e.g. a coarser integrator
+//! tolerance; the problem itself with only that iteration budget where it has none). Only the
+//! `polish` lowest screened costs (ties by start index) then run to convergence on the full
+//! problem, each from where its screening ended. A screening run on the full problem that
+//! already converged is its own polished run (running it again would stop at once). The
+//! start points are those of the unscreened multi-start, so the design (and its determinism)
+//! does not depend on the screening.
 
 use crate::error::EvalError;
 use crate::lm::{self, LmOptions, LmOutcome};
@@ -21,6 +32,11 @@ pub struct MultiStartOptions {
     /// Two optima are the same minimum when every internal coordinate differs by at most
     /// this fraction of its box width.
     pub cluster_tol: f64,
+    /// `Some(k)`: screen every start, polish the `k` best (module docs). `None`: every start
+    /// runs to convergence on the full problem.
+    pub polish: Option<usize>,
+    /// LM iterations of each screening run.
+    pub screen_iterations: usize,
 }
 
 impl Default for MultiStartOptions {
@@ -30,6 +46,8 @@ impl Default for MultiStartOptions {
             seed: 1,
             include_initial: true,
             cluster_tol: 1e-3,
+            polish: Some(1),
+            screen_iterations: 8,
         }
     }
 }
@@ -63,6 +81,40 @@ pub struct StartRecord {
     pub converged: bool,
     pub iterations: usize,
     pub status: String,
+    /// The start's screening run (screened multi-starts only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub screen: Option<ScreenRecord>,
+}
+
+/// The screening run of one start.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ScreenRecord {
+    /// Final cost on the screening objective; `None` when the start could not be evaluated.
+    pub cost: Option<f64>,
+    /// Whether the screening run converged within its iteration budget.
+    pub converged: bool,
+    pub iterations: usize,
+    /// Polished afterwards (its polished run is the start's `cost`, `converged`, ...).
+    pub polished: bool,
+}
+
+/// The screening stage of a multi-start.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ScreeningSummary {
+    /// The problem's own cheap objective (`true`) or the full problem on the iteration budget.
+    pub cheap_objective: bool,
+    /// Iteration budget of each screening run.
+    pub iterations: usize,
+    pub n_screened: usize,
+    /// Screening runs that converged within the budget.
+    pub n_converged: usize,
+    /// Starts whose starting point could not be evaluated on the screening objective.
+    pub n_failed: usize,
+    /// The polished starts, best screened cost first.
+    pub polished: Vec<usize>,
+    /// Distinct minima of the converged screening runs (screening-objective costs), best
+    /// first.
+    pub clusters: Vec<OptimumCluster>,
 }
 
 /// Starts that ended in the same minimum.
@@ -92,7 +144,7 @@ pub struct MultiStartSummary {
     pub threshold: f64,
     /// Converged starts within `threshold` of the best cost.
     pub n_equivalent: usize,
-    /// Distinct minima of converged starts, best first.
+    /// Distinct minima of converged (polished, when screened) starts, best first.
     pub clusters: Vec<OptimumCluster>,
     /// Per free parameter `[min, max]` over converged optima.
     pub spread: BTreeMap<String, [f64; 2]>,
@@ -100,6 +152,10 @@ pub struct MultiStartSummary {
     /// non-identifiable parameter seen from the data side.
     pub equivalent_spread: BTreeMap<String, [f64; 2]>,
     pub starts: Vec<StartRecord>,
+    /// The screening stage (screened multi-starts only); `n_converged`, `clusters` and the
+    /// spreads above then describe the polished runs.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub screening: Option<ScreeningSummary>,
 }
 
 /// Internal starting points: the initial point (optionally) and a Latin hypercube over the
@@ -121,73 +177,95 @@ pub(crate) fn start_points(z0: &[f64], space: &Space, opts: &MultiStartOptions) 
     pts
 }
 
-/// Runs every start (in parallel); `tick` is called after each.
+/// The local run of every start that ran on the full problem (`None`: screened, not
+/// polished), and the screening runs of a screened multi-start.
+pub(crate) struct StartRuns {
+    pub runs: Vec<Option<Result<LmOutcome, EvalError>>>,
+    pub screened: Option<Screened>,
+}
+
+/// The screening runs of every start, and on which objective they ran.
+pub(crate) struct Screened {
+    pub runs: Vec<Result<LmOutcome, EvalError>>,
+    pub cheap_objective: bool,
+    pub iterations: usize,
+}
+
+/// Whether a screening run is its own polished run: converged on the full problem.
+pub(crate) fn is_reused(cheap_objective: bool, o: &LmOutcome) -> bool {
+    !cheap_objective && o.status.converged()
+}
+
+impl StartRuns {
+    /// Residual evaluations of every run (screening evaluations of the cheap objective count
+    /// one each too; a reused screening run only once).
+    pub fn evaluations(&self) -> usize {
+        let full: usize = self
+            .runs
+            .iter()
+            .flatten()
+            .flatten()
+            .map(|o| o.evaluations)
+            .sum();
+        let screen: usize = match &self.screened {
+            Some(sc) => sc
+                .runs
+                .iter()
+                .enumerate()
+                .filter_map(|(i, r)| r.as_ref().ok().map(|o| (i, o)))
+                .filter(|(i, o)| !is_reused(sc.cheap_objective, o) || self.runs[*i].is_none())
+                .map(|(_, o)| o.evaluations)
+                .sum(),
+            None => 0,
+        };
+        full + screen
+    }
+}
+
+/// Runs every start (in parallel) on `obj` with `lm_opts`; `on_iteration` is called after
+/// each LM iteration, `on_done(iterations)` after each run.
 pub(crate) fn run_starts(
     obj: &dyn Residuals,
     space: &Space,
     starts: &[Vec<f64>],
     lm_opts: &LmOptions,
-    tick: &(dyn Fn() + Sync),
+    on_iteration: &(dyn Fn() + Sync),
+    on_done: &(dyn Fn(usize) + Sync),
 ) -> Vec<Result<LmOutcome, EvalError>> {
     let fixed = vec![false; space.dim()];
     starts
         .par_iter()
         .map(|z| {
-            let out = lm::minimize(obj, space, z, &fixed, lm_opts);
-            tick();
+            let out = lm::minimize_observed(obj, space, z, &fixed, lm_opts, on_iteration);
+            on_done(out.as_ref().map_or(0, |o| o.iterations));
             out
         })
         .collect()
 }
 
-/// Summary of the runs (`best` = index of the chosen optimum).
-pub(crate) fn summarise(
+/// The `k` screening runs to polish: the lowest screened costs, ties by start index.
+pub(crate) fn polish_order(screened: &[Result<LmOutcome, EvalError>], k: usize) -> Vec<usize> {
+    let mut ok: Vec<(usize, f64)> = screened
+        .iter()
+        .enumerate()
+        .filter_map(|(i, r)| r.as_ref().ok().map(|o| (i, o.cost)))
+        .collect();
+    ok.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+    ok.into_iter().take(k).map(|(i, _)| i).collect()
+}
+
+/// Distinct minima of `conv` (sorted best first): an optimum joins the first cluster whose
+/// representative is within `cluster_tol` of the box width in every coordinate.
+fn clusters(
     set: &ParamSet,
     space: &Space,
-    starts: &[Vec<f64>],
-    runs: &[Result<LmOutcome, EvalError>],
-    best: usize,
-    threshold: f64,
+    conv: &[(usize, &LmOutcome)],
     cluster_tol: f64,
-) -> MultiStartSummary {
+) -> Vec<OptimumCluster> {
     let keys = set.free_keys();
-    let records: Vec<StartRecord> = runs
-        .iter()
-        .enumerate()
-        .map(|(i, r)| match r {
-            Ok(o) => StartRecord {
-                index: i,
-                start: set.to_external(&starts[i]),
-                cost: Some(o.cost),
-                converged: o.status.converged(),
-                iterations: o.iterations,
-                status: o.status.message().to_string(),
-            },
-            Err(e) => StartRecord {
-                index: i,
-                start: set.to_external(&starts[i]),
-                cost: None,
-                converged: false,
-                iterations: 0,
-                status: format!("start point failed: {e}"),
-            },
-        })
-        .collect();
-    let mut conv: Vec<(usize, &LmOutcome)> = runs
-        .iter()
-        .enumerate()
-        .filter_map(|(i, r)| {
-            r.as_ref()
-                .ok()
-                .filter(|o| o.status.converged())
-                .map(|o| (i, o))
-        })
-        .collect();
-    conv.sort_by(|a, b| a.1.cost.total_cmp(&b.1.cost).then(a.0.cmp(&b.0)));
-    let best_cost = runs[best].as_ref().map(|o| o.cost).unwrap_or(f64::NAN);
-    let mut clusters: Vec<(Vec<f64>, OptimumCluster)> = Vec::new();
-    for &(i, o) in &conv {
-        let same = clusters.iter_mut().find(|(rep, _)| {
+    let mut out: Vec<(Vec<f64>, OptimumCluster)> = Vec::new();
+    for &(i, o) in conv {
+        let same = out.iter_mut().find(|(rep, _)| {
             rep.iter().enumerate().all(|(j, &zr)| {
                 let w = space.hi[j] - space.lo[j];
                 (o.z[j] - zr).abs() <= cluster_tol * w
@@ -200,7 +278,7 @@ pub(crate) fn summarise(
             }
             None => {
                 let x = set.to_external(&o.z);
-                clusters.push((
+                out.push((
                     o.z.clone(),
                     OptimumCluster {
                         cost: o.cost,
@@ -212,6 +290,110 @@ pub(crate) fn summarise(
             }
         }
     }
+    out.into_iter().map(|(_, c)| c).collect()
+}
+
+/// Converged runs of `runs` (`None` entries skipped), best cost first, ties by index.
+fn converged<'a>(
+    runs: impl Iterator<Item = Option<&'a Result<LmOutcome, EvalError>>>,
+) -> Vec<(usize, &'a LmOutcome)> {
+    let mut conv: Vec<(usize, &LmOutcome)> = runs
+        .enumerate()
+        .filter_map(|(i, r)| {
+            r.and_then(|r| r.as_ref().ok())
+                .filter(|o| o.status.converged())
+                .map(|o| (i, o))
+        })
+        .collect();
+    conv.sort_by(|a, b| a.1.cost.total_cmp(&b.1.cost).then(a.0.cmp(&b.0)));
+    conv
+}
+
+/// The record of start `i`.
+fn start_record(set: &ParamSet, start: &[f64], i: usize, sr: &StartRuns) -> StartRecord {
+    let screen = sr.screened.as_ref().map(|sc| {
+        let r = sc.runs[i].as_ref().ok();
+        ScreenRecord {
+            cost: r.map(|o| o.cost),
+            converged: r.is_some_and(|o| o.status.converged()),
+            iterations: r.map_or(0, |o| o.iterations),
+            polished: sr.runs[i].is_some(),
+        }
+    });
+    let (cost, converged, iterations, status) = match &sr.runs[i] {
+        Some(Ok(o)) => (
+            Some(o.cost),
+            o.status.converged(),
+            o.iterations,
+            o.status.message().to_string(),
+        ),
+        Some(Err(e)) => (None, false, 0, format!("start point failed: {e}")),
+        None => match sr.screened.as_ref().map(|sc| &sc.runs[i]) {
+            Some(Err(e)) => (
+                None,
+                false,
+                0,
+                format!("start point failed in screening: {e}"),
+            ),
+            _ => (None, false, 0, "screened, not polished".to_string()),
+        },
+    };
+    StartRecord {
+        index: i,
+        start: set.to_external(start),
+        cost,
+        converged,
+        iterations,
+        status,
+        screen,
+    }
+}
+
+/// The screening stage's summary.
+fn screening_summary(
+    set: &ParamSet,
+    space: &Space,
+    sr: &StartRuns,
+    cluster_tol: f64,
+) -> Option<ScreeningSummary> {
+    let sc = sr.screened.as_ref()?;
+    let conv = converged(sc.runs.iter().map(Some));
+    let mut polished: Vec<usize> = (0..sr.runs.len())
+        .filter(|&i| sr.runs[i].is_some())
+        .collect();
+    let cost = |i: usize| sc.runs[i].as_ref().map_or(f64::INFINITY, |o| o.cost);
+    polished.sort_by(|&a, &b| cost(a).total_cmp(&cost(b)).then(a.cmp(&b)));
+    Some(ScreeningSummary {
+        cheap_objective: sc.cheap_objective,
+        iterations: sc.iterations,
+        n_screened: sc.runs.len(),
+        n_converged: conv.len(),
+        n_failed: sc.runs.iter().filter(|r| r.is_err()).count(),
+        polished,
+        clusters: clusters(set, space, &conv, cluster_tol),
+    })
+}
+
+/// Summary of the runs (`best` = index of the chosen optimum).
+pub(crate) fn summarise(
+    set: &ParamSet,
+    space: &Space,
+    starts: &[Vec<f64>],
+    sr: &StartRuns,
+    best: usize,
+    threshold: f64,
+    cluster_tol: f64,
+) -> MultiStartSummary {
+    let keys = set.free_keys();
+    let runs = &sr.runs;
+    let records: Vec<StartRecord> = (0..runs.len())
+        .map(|i| start_record(set, &starts[i], i, sr))
+        .collect();
+    let conv = converged(runs.iter().map(|r| r.as_ref()));
+    let best_cost = match &runs[best] {
+        Some(Ok(o)) => o.cost,
+        _ => f64::NAN,
+    };
     let range = |sel: &[&LmOutcome]| -> BTreeMap<String, [f64; 2]> {
         let mut out = BTreeMap::new();
         if sel.is_empty() {
@@ -231,19 +413,24 @@ pub(crate) fn summarise(
         .cloned()
         .filter(|o| o.cost - best_cost <= threshold)
         .collect();
+    let failed = |i: usize| {
+        matches!(runs[i], Some(Err(_)))
+            || sr.screened.as_ref().is_some_and(|sc| sc.runs[i].is_err())
+    };
     MultiStartSummary {
         n_starts: runs.len(),
         n_converged: conv.len(),
-        n_failed: runs.iter().filter(|r| r.is_err()).count(),
+        n_failed: (0..runs.len()).filter(|&i| failed(i)).count(),
         best_start: best,
         cost_min: all.first().map(|o| o.cost).unwrap_or(f64::NAN),
         cost_max: all.last().map(|o| o.cost).unwrap_or(f64::NAN),
         threshold,
         n_equivalent: equiv.len(),
-        clusters: clusters.into_iter().map(|(_, c)| c).collect(),
+        clusters: clusters(set, space, &conv, cluster_tol),
         spread: range(&all),
         equivalent_spread: range(&equiv),
         starts: records,
+        screening: screening_summary(set, space, sr, cluster_tol),
     }
 }
 

@@ -2,6 +2,7 @@
 
 use crate::error::EvalError;
 use crate::params::ParamSet;
+use nalgebra::DMatrix;
 use std::ops::Range;
 
 /// A contiguous block of residuals (one run's channel, typically): the unit of per-block RMS
@@ -34,12 +35,44 @@ pub trait Problem: Sync {
             range: 0..self.n_residuals(),
         }]
     }
+
+    /// A cheaper stand-in on which a screened multi-start ranks its starts
+    /// ([`crate::multistart`]): the same parameters, residuals that rank points like these
+    /// (e.g. a coarser integrator tolerance, a subset of rows); their number may differ. Only
+    /// the ranking and the screening runs' end points are taken from it. `None` (the
+    /// default): screen on this problem with the screening iteration budget.
+    fn screening(&self) -> Option<Box<dyn Problem + '_>> {
+        None
+    }
+
+    /// The problem's own Jacobian `d r / d theta` (external values) at `theta`, for the free
+    /// parameters `cols` (indices into `theta`): one column of [`Problem::n_residuals`] values
+    /// per entry of `cols`, in order. `r` are the residuals at `theta`. `None` (the default):
+    /// the problem has none, and finite differences are used; an error also falls back to
+    /// them (see [`crate::fd`]).
+    fn jacobian(
+        &self,
+        _theta: &[f64],
+        _r: &[f64],
+        _cols: &[usize],
+    ) -> Option<Result<Vec<Vec<f64>>, EvalError>> {
+        None
+    }
 }
 
 /// Residuals as a function of the internal coordinates: what the optimiser sees.
 pub(crate) trait Residuals: Sync {
     fn n_res(&self) -> usize;
     fn eval(&self, z: &[f64], out: &mut [f64]) -> Result<(), EvalError>;
+    /// The analytic Jacobian columns `cols` at `z` (internal coordinates), if any.
+    fn jacobian(
+        &self,
+        _z: &[f64],
+        _r0: &[f64],
+        _cols: &[usize],
+    ) -> Option<Result<DMatrix<f64>, EvalError>> {
+        None
+    }
 }
 
 /// A [`Problem`] seen through a [`ParamSet`]'s internal coordinates, with finiteness checks.
@@ -67,6 +100,46 @@ impl Residuals for Objective<'_> {
             return Err(EvalError::NonFinite { index });
         }
         Ok(())
+    }
+
+    /// The problem's Jacobian in external values, chained to the internal coordinates
+    /// (`dr/dz_j = dr/dtheta_j dtheta_j/dz_j`, [`ParamSet::dexternal_dinternal`]); checked for
+    /// shape and finiteness.
+    fn jacobian(
+        &self,
+        z: &[f64],
+        r0: &[f64],
+        cols: &[usize],
+    ) -> Option<Result<DMatrix<f64>, EvalError>> {
+        let theta = self.set.to_external(z);
+        let columns = match self.problem.jacobian(&theta, r0, cols)? {
+            Ok(c) => c,
+            Err(e) => return Some(Err(e)),
+        };
+        let n = self.problem.n_residuals();
+        if columns.len() != cols.len() {
+            return Some(Err(EvalError::Length {
+                expected: cols.len(),
+                got: columns.len(),
+            }));
+        }
+        let dv = self.set.dexternal_dinternal(z);
+        let mut m = DMatrix::zeros(n, cols.len());
+        for (c, (col, &j)) in columns.iter().zip(cols).enumerate() {
+            if col.len() != n {
+                return Some(Err(EvalError::Length {
+                    expected: n,
+                    got: col.len(),
+                }));
+            }
+            if let Some(index) = col.iter().position(|x| !x.is_finite()) {
+                return Some(Err(EvalError::NonFinite { index }));
+            }
+            for (i, x) in col.iter().enumerate() {
+                m[(i, c)] = x * dv[j];
+            }
+        }
+        Some(Ok(m))
     }
 }
 

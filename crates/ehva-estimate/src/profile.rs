@@ -1,13 +1,24 @@
 //! Profile likelihood: step one parameter away from the optimum (internal space), re-optimise
 //! all others (warm-started LM), until the profiled cost rises by the threshold.
 //!
-//! Grid: the first step is the parameter's (inflated) Wald standard error in internal units
-//! (or 0.1 of its typical scale when that is undefined). Each next step aims at the crossing
-//! predicted by a quadratic profile, `t * sqrt(threshold / dS) * 1.1`, limited to between half
-//! and twice the previous step and to 32 first steps. The crossing is bracketed, then refined by
-//! regula falsi on the signed root `sqrt(dS) - sqrt(threshold)` (linear in the parameter for a
-//! quadratic profile), stopping within 1 % of the threshold. A side ends at its bound
-//! (interval open there), at `max_steps` (open, flat), or where the re-optimisation fails.
+//! Grid, in the distance `t` from the optimum (internal units). The profile is judged on the
+//! signed root `f = sqrt(dS) - sqrt(threshold)`, linear in `t` for a quadratic profile; a
+//! point with `|f| <= 0.005 sqrt(threshold)` (`dS` within 1 % of the threshold) is the
+//! crossing.
+//! * First point: where the local quadratic model of the optimum (the Jacobian's covariance)
+//!   puts the crossing, `sqrt(q) se` (`q` the threshold quantile, `se` the inflated Wald
+//!   standard error), when the fit gives one; else `h0` (0.1 of the typical scale).
+//! * Near the crossing (`dS >= threshold / 4`): a Newton step on `sqrt(dS)` to the threshold,
+//!   its slope from the envelope theorem (`dS/dz_j = 2 (J^T r)_j` at the re-optimised point:
+//!   one more Jacobian column), else the secant through the last two points (the optimum,
+//!   `sqrt(dS) = 0`, first); a nearly quadratic profile so ends in one or two points.
+//! * Far from it (a flat profile): `t * sqrt(threshold / dS) * 1.1` (the crossing of a
+//!   quadratic through the optimum, overshot), the step limited to between half and twice the
+//!   previous one and to 32 first steps.
+//! * A bracketed crossing is refined by Illinois regula falsi on `f`.
+//!
+//! A side ends at its bound (interval open there), at `max_steps` (open, flat), or where the
+//! re-optimisation fails.
 //!
 //! Warm starts follow the profile path: the first point from the optimum moved along the
 //! path's tangent `dz_k/dz_j = Cov_kj / Cov_jj` (exact for a quadratic cost), later points
@@ -18,10 +29,15 @@
 //! `ftol`, whichever is looser): the profile needs `S_prof` to a small fraction of the
 //! threshold, not to the last digit.
 
+use crate::fd;
 use crate::lm::{self, LmOptions};
 use crate::params::{ParamSpec, Space};
-use crate::problem::Residuals;
+use crate::problem::{sum_sq, Residuals};
 use serde::Serialize;
+
+/// A profile point is the crossing when `|sqrt(dS) - sqrt(threshold)|` is at most this
+/// fraction of `sqrt(threshold)` (`dS` within 1 % of the threshold).
+const CROSSING_TOL: f64 = 0.005;
 
 /// Profile options.
 #[derive(Debug, Clone, PartialEq)]
@@ -99,6 +115,14 @@ pub struct Profile {
     pub threshold: f64,
 }
 
+/// A re-optimised profile point: the optimum of the others, `S - S_min`, and its residuals.
+struct Profiled {
+    z: Vec<f64>,
+    ds: f64,
+    converged: bool,
+    r: Vec<f64>,
+}
+
 pub(crate) struct ProfileJob<'a> {
     pub obj: &'a dyn Residuals,
     pub space: &'a Space,
@@ -110,6 +134,9 @@ pub(crate) struct ProfileJob<'a> {
     pub opts: &'a ProfileOptions,
     /// Profile-path tangent per coordinate (`dz_k / dz_j` at the optimum, 0 where unknown).
     pub tangent: Vec<f64>,
+    /// Distance (internal units) at which the local quadratic model puts the crossing: the
+    /// first point of each side (module docs); `None`: the first step `h0`.
+    pub predicted: Option<f64>,
 }
 
 impl ProfileJob<'_> {
@@ -146,23 +173,29 @@ impl ProfileJob<'_> {
         from: &[f64],
         guess: Option<Vec<f64>>,
         evals: &mut usize,
-    ) -> Result<(Vec<f64>, f64, bool), String> {
+    ) -> Result<Profiled, String> {
         let mut zs = from.to_vec();
         zs[j] = zj;
+        // the residuals of the start chosen, handed to the LM run (it would evaluate them again)
+        let mut start_r = None;
         if let Some(mut g) = guess {
             g[j] = zj;
             self.space.clamp(&mut g);
-            let n = self.obj.n_res();
-            let cost = |z: &[f64], evals: &mut usize| -> f64 {
-                let mut r = vec![0.0; n];
-                *evals += 1;
-                match self.obj.eval(z, &mut r) {
-                    Ok(()) => r.iter().map(|x| x * x).sum(),
-                    Err(_) => f64::INFINITY,
+            if g != zs {
+                let n = self.obj.n_res();
+                let mut eval = |z: &[f64]| -> Option<Vec<f64>> {
+                    let mut r = vec![0.0; n];
+                    *evals += 1;
+                    self.obj.eval(z, &mut r).ok().map(|()| r)
+                };
+                let (rg, rs) = (eval(&g), eval(&zs));
+                let cost = |r: &Option<Vec<f64>>| r.as_deref().map_or(f64::INFINITY, sum_sq);
+                if cost(&rg) < cost(&rs) {
+                    zs = g;
+                    start_r = rg;
+                } else {
+                    start_r = rs;
                 }
-            };
-            if g != zs && cost(&g, evals) < cost(&zs, evals) {
-                zs = g;
             }
         }
         let mut fixed = vec![false; zs.len()];
@@ -171,10 +204,61 @@ impl ProfileJob<'_> {
         if self.cost_hat > 0.0 {
             lm_opts.ftol = lm_opts.ftol.max(1e-3 * self.threshold / self.cost_hat);
         }
-        let out =
-            lm::minimize(self.obj, self.space, &zs, &fixed, &lm_opts).map_err(|e| e.to_string())?;
+        let out = match start_r {
+            Some(r) => lm::minimize_from(self.obj, self.space, &zs, r, &fixed, &lm_opts),
+            None => lm::minimize(self.obj, self.space, &zs, &fixed, &lm_opts),
+        }
+        .map_err(|e| e.to_string())?;
         *evals += out.evaluations;
-        Ok((out.z, out.cost - self.cost_hat, out.status.converged()))
+        Ok(Profiled {
+            ds: out.cost - self.cost_hat,
+            converged: out.status.converged(),
+            z: out.z,
+            r: out.r,
+        })
+    }
+
+    /// Near the crossing (`dS >= threshold / 4`): the step from `t` to where `sqrt(dS)` reaches
+    /// `sqrt(threshold)`, by Newton's method on `sqrt(dS)` with its slope at `pt` (envelope
+    /// theorem: `dS/dz_j = 2 (J^T r)_j` at the re-optimised point, one Jacobian column), else
+    /// by the secant through `(t_prev, ds_prev)` and `(t, pt.ds)`. `None` far from the crossing
+    /// or where neither rises (then the far-field rule applies). At least 1 % of `t`, so that a
+    /// point just short of the crossing still moves.
+    #[allow(clippy::too_many_arguments)]
+    fn near_step(
+        &self,
+        j: usize,
+        dir: f64,
+        (t_prev, ds_prev): (f64, f64),
+        t: f64,
+        pt: &Profiled,
+        evals: &mut usize,
+    ) -> Option<f64> {
+        let (delta, ds) = (self.threshold, pt.ds);
+        if ds < 0.25 * delta {
+            return None;
+        }
+        let g1 = ds.sqrt();
+        let secant = (g1 - ds_prev.max(0.0).sqrt()) / (t - t_prev);
+        let slope = self.root_slope(j, dir, pt, evals).unwrap_or(secant);
+        (slope > 0.0).then(|| ((delta.sqrt() - g1) / slope).max(0.01 * t))
+    }
+
+    /// `d sqrt(dS) / dt` at the profiled point `pt` (`t` the distance along `dir`): by the
+    /// envelope theorem `dS/dz_j = 2 (J^T r)_j` there, one Jacobian column. `None` where the
+    /// column cannot be evaluated or the slope is not positive.
+    fn root_slope(&self, j: usize, dir: f64, pt: &Profiled, evals: &mut usize) -> Option<f64> {
+        let jac = fd::jacobian(self.obj, self.space, &pt.z, &pt.r, &[j], &self.lm.fd).ok()?;
+        *evals += jac.evaluations;
+        let jtr: f64 = jac
+            .matrix
+            .column(0)
+            .iter()
+            .zip(&pt.r)
+            .map(|(a, b)| a * b)
+            .sum();
+        let slope = dir * jtr / pt.ds.max(0.0).sqrt();
+        (slope.is_finite() && slope > 0.0).then_some(slope)
     }
 
     /// `a + (b - a) * s`, coordinate-wise.
@@ -206,10 +290,15 @@ impl ProfileJob<'_> {
             };
         }
         let delta = self.threshold;
+        let root = delta.sqrt();
         let (mut t_prev, mut ds_prev, mut z_prev) = (0.0, 0.0, self.z_hat.to_vec());
         // the optimum before `z_prev` on this side, for the secant predictor
         let mut back: Option<(f64, Vec<f64>)> = None;
-        let mut h = h0;
+        let h_first = self
+            .predicted
+            .filter(|t| t.is_finite() && *t > 0.0)
+            .unwrap_or(h0);
+        let mut h = h_first;
         for _ in 0..self.opts.max_steps {
             let t = (t_prev + h).min(room);
             let at_bound = t >= room;
@@ -229,7 +318,7 @@ impl ProfileJob<'_> {
                     )
                 }
             };
-            let (z, ds, converged) = match self.point(j, zj, &z_prev, guess, evals) {
+            let pt = match self.point(j, zj, &z_prev, guess, evals) {
                 Ok(p) => p,
                 Err(reason) => {
                     return ProfileEnd::Failed {
@@ -238,18 +327,22 @@ impl ProfileJob<'_> {
                     }
                 }
             };
+            let ds = pt.ds;
             points.push(ProfilePoint {
                 value: ext(zj),
                 delta_cost: ds,
-                converged,
+                converged: pt.converged,
             });
             *min_ds = min_ds.min(ds);
+            if (ds.max(0.0).sqrt() - root).abs() <= CROSSING_TOL * root {
+                return ProfileEnd::Crossed { value: ext(zj) };
+            }
             if ds >= delta {
                 let t_star = self.refine(
                     j,
                     dir,
                     (t_prev, ds_prev, z_prev),
-                    (t, ds, z),
+                    (t, ds, pt.z),
                     points,
                     min_ds,
                     evals,
@@ -264,13 +357,19 @@ impl ProfileJob<'_> {
                     delta_cost: ds,
                 };
             }
-            let guess = if ds > 0.0 {
-                t * (delta / ds).sqrt() * 1.1
-            } else {
-                f64::INFINITY
-            };
-            h = (guess - t).clamp(0.5 * h, 2.0 * h).min(32.0 * h0);
-            back = Some((t_prev, std::mem::replace(&mut z_prev, z)));
+            h = match self.near_step(j, dir, (t_prev, ds_prev), t, &pt, evals) {
+                Some(step) => step.min(2.0 * h),
+                None => {
+                    let guess = if ds > 0.0 {
+                        t * (delta / ds).sqrt() * 1.1
+                    } else {
+                        f64::INFINITY
+                    };
+                    (guess - t).clamp(0.5 * h, 2.0 * h)
+                }
+            }
+            .min(32.0 * h_first);
+            back = Some((t_prev, std::mem::replace(&mut z_prev, pt.z)));
             t_prev = t;
             ds_prev = ds;
         }
@@ -307,9 +406,10 @@ impl ProfileJob<'_> {
             }
             let zj = self.z_hat[j] + dir * t;
             let guess = Self::along(&za, &zb, (t - ta) / (tb - ta));
-            let Ok((z, ds, converged)) = self.point(j, zj, &za, Some(guess), evals) else {
+            let Ok(pt) = self.point(j, zj, &za, Some(guess), evals) else {
                 break;
             };
+            let (ds, converged) = (pt.ds, pt.converged);
             points.push(ProfilePoint {
                 value: self.spec.to_external(zj),
                 delta_cost: ds,
@@ -317,9 +417,10 @@ impl ProfileJob<'_> {
             });
             *min_ds = min_ds.min(ds);
             let ft = f(ds);
-            if ft.abs() <= 0.005 * root {
+            if ft.abs() <= CROSSING_TOL * root {
                 return t;
             }
+            let z = pt.z;
             if ft < 0.0 {
                 (ta, fa, za) = (t, ft, z);
                 if last_kept == Some(true) {

@@ -24,7 +24,7 @@ mod conditions;
 pub use conditions::{check_dataset, check_run};
 
 mod device;
-pub use device::{device, devices, Device};
+pub use device::{device, devices, Device, Sensitivity, Wrt};
 
 // The devices, one file each (see `device.rs`).
 mod double;

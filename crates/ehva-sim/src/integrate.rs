@@ -31,6 +31,12 @@
 //! (supplied by the system), so that components of very different units (m, Pa) are perturbed
 //! sensibly. The explicit time derivative `df/dt` (the piecewise linear input) is supplied by
 //! the system.
+//!
+//! # Forward sensitivities
+//! [`Rodas4::keep_factor`] keeps the LU factorisation and the stage points of every accepted
+//! step ([`Factor`]), and [`Factor::tangent`] takes the same step for a sensitivity with them
+//! (the staggered direct method; see [`Factor`]). The nominal stages are the same code
+//! (`stages` with the right-hand side as a closure), so the nominal arithmetic does not change.
 
 /// Largest state dimension the stepper handles (the drive needs at most 13).
 pub const NMAX: usize = 14;
@@ -129,6 +135,104 @@ impl Step {
     }
 }
 
+/// What an accepted step leaves for a tangent (forward-sensitivity) integration: the LU
+/// factorisation of `E = I/(h gamma) - J`, and the stage points `Y_i` with the right-hand side
+/// `f(t_i, Y_i)` there (stage 1: the step's start and `f0`).
+///
+/// # The staggered tangent step
+/// A sensitivity `s = dy/dtheta` obeys `s' = f_y s + f_theta`. [`Factor::tangent`] runs the
+/// RODAS4 recurrences of the accepted step on it with the *same* factorisation (no new LU):
+/// stage `i` needs `f_y(t_i, Y_i) S_i + f_theta(t_i, Y_i)` at the tangent stage point
+/// `S_i = s + sum_j a_ij sigma_j`, which one right-hand side of the perturbed system gives,
+/// `(f_{theta + eps}(t_i, Y_i + eps S_i) - f(t_i, Y_i)) / eps`, and likewise the explicit-`t`
+/// term from `rhs_t`. The exact derivative of the discrete step would also carry the terms
+/// `(dJ/dtheta) k_i` of the frozen Jacobian; without them the tangent is a W-method of the
+/// sensitivity equations on the nominal step sequence (its accuracy against finite differences
+/// is measured in the drive's tests, `drive/sens.rs`).
+#[derive(Debug, Clone)]
+pub struct Factor {
+    lu: Matrix,
+    piv: [usize; NMAX],
+    n: usize,
+    t: f64,
+    t1: f64,
+    h: f64,
+    has_t: bool,
+    ft: Vector,
+    ys: [Vector; 6],
+    fs: [Vector; 6],
+}
+
+impl Default for Factor {
+    fn default() -> Self {
+        Factor {
+            lu: [[0.0; NMAX]; NMAX],
+            piv: [0; NMAX],
+            n: 0,
+            t: 0.0,
+            t1: 0.0,
+            h: 0.0,
+            has_t: false,
+            ft: [0.0; NMAX],
+            ys: [[0.0; NMAX]; 6],
+            fs: [[0.0; NMAX]; 6],
+        }
+    }
+}
+
+impl Factor {
+    /// The tangent step from `s0` (the sensitivity at the step's start) with the perturbed
+    /// system `sys_p` (the system at `theta + eps` in the direction of `s0`), as a dense
+    /// output over the step (`y0 = s0`, `y1` = the sensitivity at its end). 6 right-hand
+    /// sides of `sys_p` (7 with an explicit time dependence) and 6 solves.
+    pub fn tangent<S: System>(&self, sys_p: &S, eps: f64, s0: &Vector) -> Step {
+        let n = self.n;
+        let inv_eps = 1.0 / eps;
+        let dir = |i: usize, ti: f64, si: &Vector, out: &mut Vector| {
+            let mut yp = [0.0; NMAX];
+            let mut fp = [0.0; NMAX];
+            for k in 0..n {
+                yp[k] = self.ys[i][k] + eps * si[k];
+            }
+            sys_p.rhs(ti, &yp, &mut fp);
+            for k in 0..n {
+                out[k] = (fp[k] - self.fs[i][k]) * inv_eps;
+            }
+        };
+        // stage 1 by hand: its perturbed right-hand side also serves the explicit-t term
+        let mut yp = [0.0; NMAX];
+        let mut f0p = [0.0; NMAX];
+        for k in 0..n {
+            yp[k] = self.ys[0][k] + eps * s0[k];
+        }
+        sys_p.rhs(self.t, &yp, &mut f0p);
+        let mut df0 = [0.0; NMAX];
+        for k in 0..n {
+            df0[k] = (f0p[k] - self.fs[0][k]) * inv_eps;
+        }
+        let mut dft = [0.0; NMAX];
+        let mut ftp = [0.0; NMAX];
+        if self.has_t && sys_p.rhs_t(self.t, &yp, &f0p, &mut ftp) {
+            for k in 0..n {
+                dft[k] = (ftp[k] - self.ft[k]) * inv_eps;
+            }
+        }
+        let st = stages(
+            &self.lu, &self.piv, n, self.t, self.t1, self.h, s0, &df0, self.has_t, &dft, dir,
+        );
+        let (d2, d3) = st.dense(n);
+        Step {
+            t0: self.t,
+            t1: self.t1,
+            n,
+            y0: *s0,
+            y1: st.y1,
+            d2,
+            d3,
+        }
+    }
+}
+
 // RODAS4 coefficients (rodas.f, ROCOE method 1; the same as OrdinaryDiffEq's Rodas4Tableau).
 const GAMMA: f64 = 0.25;
 const C2: f64 = 0.386;
@@ -189,6 +293,9 @@ pub struct Rodas4 {
     err_acc: f64,
     /// Whether the controller has a previous accepted step to predict from.
     have_history: bool,
+    /// The factorisation and stage points of the last accepted step, kept only when a tangent
+    /// (sensitivity) integration asked for them ([`Rodas4::keep_factor`]).
+    factor: Option<Box<Factor>>,
 }
 
 impl Rodas4 {
@@ -199,7 +306,22 @@ impl Rodas4 {
             h_acc: 0.0,
             err_acc: 0.0,
             have_history: false,
+            factor: None,
         }
+    }
+
+    /// Keep the factorisation and stage points of every accepted step from now on, for
+    /// [`Factor::tangent`].
+    pub fn keep_factor(&mut self) {
+        if self.factor.is_none() {
+            self.factor = Some(Box::default());
+        }
+    }
+
+    /// What the last accepted step left for a tangent integration (after
+    /// [`Rodas4::keep_factor`]).
+    pub fn factor(&self) -> Option<&Factor> {
+        self.factor.as_deref()
     }
 
     /// Forget the controller history (after a state reset at an event); keeps `h`.
@@ -321,7 +443,16 @@ impl Rodas4 {
         let Some((lu, piv)) = iteration_matrix(jac, h, n) else {
             return Attempt::Failed;
         };
-        let st = stages(sys, &lu, &piv, t, t1, h, y, f0, has_t, ft);
+        let st = match self.factor.as_deref_mut() {
+            None => stages(&lu, &piv, n, t, t1, h, y, f0, has_t, ft, |_, ti, ys, fs| {
+                sys.rhs(ti, ys, fs)
+            }),
+            Some(keep) => stages(&lu, &piv, n, t, t1, h, y, f0, has_t, ft, |i, ti, ys, fs| {
+                sys.rhs(ti, ys, fs);
+                keep.ys[i] = *ys;
+                keep.fs[i] = *fs;
+            }),
+        };
         self.stats.rhs_evals += 5;
         let err = error_norm(tol, y, &st.y1, &st.k6, n);
         if !err.is_finite() {
@@ -329,6 +460,18 @@ impl Rodas4 {
         }
         if err > 1.0 {
             return Attempt::Rejected { err };
+        }
+        if let Some(keep) = self.factor.as_deref_mut() {
+            keep.lu = lu;
+            keep.piv = piv;
+            keep.n = n;
+            keep.t = t;
+            keep.t1 = t1;
+            keep.h = h;
+            keep.has_t = has_t;
+            keep.ft = *ft;
+            keep.ys[0] = *y;
+            keep.fs[0] = *f0;
         }
         let (d2, d3) = st.dense(n);
         Attempt::Accepted {
@@ -388,13 +531,14 @@ impl Stages {
     }
 }
 
-/// The six RODAS4 stages from `(t, y)` with the factored iteration matrix (5 evaluations of
-/// the right-hand side).
+/// The six RODAS4 stages from `(t, y)` with the factored iteration matrix; `eval(i, t_i, Y_i,
+/// out)` gives the right-hand side at stage point `i` (1..=5, 0-based: stages 2..6; 5
+/// evaluations). A tangent integration runs the same recurrences on its own stage values.
 #[allow(clippy::too_many_arguments)]
-fn stages<S: System>(
-    sys: &S,
+fn stages<F: FnMut(usize, f64, &Vector, &mut Vector)>(
     lu: &Matrix,
     piv: &[usize; NMAX],
+    n: usize,
     t: f64,
     t1: f64,
     h: f64,
@@ -402,8 +546,8 @@ fn stages<S: System>(
     f0: &Vector,
     has_t: bool,
     ft: &Vector,
+    mut eval: F,
 ) -> Stages {
-    let n = sys.dim();
     let inv_h = 1.0 / h;
     let mut k1 = [0.0; NMAX];
     let mut k2 = [0.0; NMAX];
@@ -423,7 +567,7 @@ fn stages<S: System>(
     for i in 0..n {
         ys[i] = y[i] + A21 * k1[i];
     }
-    sys.rhs(t + C2 * h, &ys, &mut fs);
+    eval(1, t + C2 * h, &ys, &mut fs);
     for i in 0..n {
         k2[i] = fs[i] + inv_h * CC21 * k1[i] + if has_t { h * D2 * ft[i] } else { 0.0 };
     }
@@ -432,7 +576,7 @@ fn stages<S: System>(
     for i in 0..n {
         ys[i] = y[i] + A31 * k1[i] + A32 * k2[i];
     }
-    sys.rhs(t + C3 * h, &ys, &mut fs);
+    eval(2, t + C3 * h, &ys, &mut fs);
     for i in 0..n {
         k3[i] = fs[i]
             + inv_h * (CC31 * k1[i] + CC32 * k2[i])
@@ -443,7 +587,7 @@ fn stages<S: System>(
     for i in 0..n {
         ys[i] = y[i] + A41 * k1[i] + A42 * k2[i] + A43 * k3[i];
     }
-    sys.rhs(t + C4 * h, &ys, &mut fs);
+    eval(3, t + C4 * h, &ys, &mut fs);
     for i in 0..n {
         k4[i] = fs[i]
             + inv_h * (CC41 * k1[i] + CC42 * k2[i] + CC43 * k3[i])
@@ -454,7 +598,7 @@ fn stages<S: System>(
     for i in 0..n {
         ys[i] = y[i] + A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i];
     }
-    sys.rhs(t1, &ys, &mut fs);
+    eval(4, t1, &ys, &mut fs);
     for i in 0..n {
         k5[i] = fs[i] + inv_h * (CC51 * k1[i] + CC52 * k2[i] + CC53 * k3[i] + CC54 * k4[i]);
     }
@@ -464,7 +608,7 @@ fn stages<S: System>(
     for i in 0..n {
         y1[i] = ys[i] + k5[i];
     }
-    sys.rhs(t1, &y1, &mut fs);
+    eval(5, t1, &y1, &mut fs);
     for i in 0..n {
         k6[i] = fs[i]
             + inv_h * (CC61 * k1[i] + CC62 * k2[i] + CC63 * k3[i] + CC64 * k4[i] + CC65 * k5[i]);

@@ -33,6 +33,11 @@ pub struct FitRequest {
     /// Profile-likelihood intervals.
     pub profile: bool,
     pub max_iterations: Option<usize>,
+    /// Finite-difference Jacobians even where the model has forward sensitivities.
+    pub finite_differences: bool,
+    /// Multi-start starts polished on the full problem after screening; `None`: the default
+    /// (the best one), `Some(usize::MAX)`: every start, unscreened.
+    pub polish: Option<usize>,
     pub threads: Option<usize>,
     /// Second pass reweighted by the first fit's residual RMS.
     pub reweight: bool,
@@ -132,6 +137,12 @@ fn options(ds: &Dataset, model: &Model, req: &FitRequest) -> Result<(DataFitOpti
     let is_lift = ds.runs.iter().any(|r| r.test == TestKind::LiftTrace);
     let starts = req.starts.unwrap_or(if is_lift { 2 } else { 16 });
     opts.fit.multistart = multistart(starts, req.seed);
+    if let (Some(ms), Some(k)) = (opts.fit.multistart.as_mut(), req.polish) {
+        if k == 0 {
+            return Err(bad("--polish must be at least 1 (or `all`)"));
+        }
+        ms.polish = (k != usize::MAX).then_some(k);
+    }
     opts.fit.profile.enabled = req.profile;
     if let Some(t) = req.threads {
         if t == 0 {
@@ -144,6 +155,9 @@ fn options(ds: &Dataset, model: &Model, req: &FitRequest) -> Result<(DataFitOpti
             return Err(bad("--max-iterations must be at least 1"));
         }
         opts.fit.lm.max_iterations = m;
+    }
+    if req.finite_differences {
+        opts.fit.lm.fd.analytic = false;
     }
     opts.reweight = req.reweight;
     for (k, s) in &req.sigma {

@@ -389,15 +389,17 @@ fn fit_solver_text(f: &FitOutcome) -> String {
     let res = &f.fit.result;
     format!(
         "{} after {} iterations ({} residual evaluations){}",
-        if res.converged { "converged" } else { "NOT converged" },
+        if res.converged {
+            "converged"
+        } else {
+            "NOT converged"
+        },
         res.iterations,
         res.evaluations,
         match &res.multistart {
             Some(m) => format!(
-                "; multi-start {} starts, {} converged, {} distinct minima, {} within the threshold of the best",
-                m.n_starts,
-                m.n_converged,
-                m.clusters.len(),
+                "; multi-start {}, {} within the threshold of the best",
+                output::multistart_counts(m),
                 m.n_equivalent
             ),
             None => "; one local fit from the start values".into(),
@@ -835,6 +837,11 @@ fn diagnose_section(r: &mut HtmlReport, st: &Stage, o: &DiagOutcome) -> Result<(
     if !d.not_screened.is_empty() {
         r.paragraph("Not screened:");
         r.list(d.not_screened.iter().map(|(e, why)| format!("{e}: {why}")));
+    }
+    let dec = &d.settings.decimation_by_information;
+    if !dec.is_empty() {
+        r.paragraph(format!("{}:", ehva_diagnosis::report::DECIMATION_HEAD));
+        r.list(dec.iter().map(|(id, x)| format!("{id}: {}", x.text())));
     }
     for w in &d.warnings {
         r.note(w.clone());

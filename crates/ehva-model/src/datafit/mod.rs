@@ -23,11 +23,15 @@
 //!   every run of the dataset (held-out runs evaluated at the estimate: leave-one-run-out),
 //!   and the inputs of information criteria ([`InfoCriteria`]).
 //!
-//! Lift traces come from an adaptive integrator whose output moves by about its tolerance
-//! when a parameter moves (the step sequence changes), so finite differences need a step well
+//! The residual Jacobian comes from the model's forward sensitivities where the device has
+//! them (the single-acting drive and the static stands: [`problem::DatasetProblem`]'s
+//! `Problem::jacobian`), else from finite differences. Lift traces come from an adaptive
+//! integrator whose output moves by about its tolerance when a parameter moves (the step
+//! sequence changes), so finite differences (the double drive, the fallback) need a step well
 //! above that noise: [`DataFitOptions::for_dataset`] tightens the integrator to `rtol = 1e-7`
 //! and uses relative steps of `1e-3` for lift-trace datasets (see its doc).
 
+pub mod decimate;
 pub mod output;
 pub mod problem;
 pub mod setup;
@@ -42,7 +46,7 @@ use serde::Serialize;
 
 use crate::runmodel::{fitted_channels, predict, Model, ModelError, Prediction};
 use ehva_estimate::error::FitError;
-use ehva_estimate::fit::{fit_with_progress, FitOptions, FitResult, Phase, Progress};
+use ehva_estimate::fit::{fit_with_progress, FitOptions, FitResult, Progress};
 use ehva_estimate::params::ParamSet;
 use ehva_estimate::problem::Problem;
 use ehva_estimate::stats::{
@@ -114,7 +118,8 @@ impl DataFitOptions {
     ///   model (s^2 ~ 1, profile threshold ~4) stalled 1.2 cost units above its minimum (the
     ///   profiles found lower costs) and needed 4x the evaluations; at `1e-7` it converged, at
     ///   1.45x the cost per simulation;
-    /// * finite differences take relative steps of `1e-3` ([`LIFT_FIT_REL_STEP`]). Measured on
+    /// * finite differences (where the device has no sensitivities, or as the fallback when
+    ///   they fail) take relative steps of `1e-3` ([`LIFT_FIT_REL_STEP`]). Measured on
     ///   bench-lift (C, F_t, V0) at `rtol = 1e-7`: the derivatives then agree with those of
     ///   `1e-4` steps and of `rtol = 1e-8` to ~1e-3 relative; `1e-5` steps are dominated by
     ///   integrator noise (errors of 2-20 %), and at the default `rtol = 1e-5` even `1e-3`
@@ -472,15 +477,6 @@ pub fn explain_flags(r: &FitResult) -> Vec<String> {
             Flag::ZeroResidual => "all residuals are zero: no noise to scale uncertainties by".into(),
         })
         .collect()
-}
-
-/// What a `Phase` is called in progress messages.
-pub fn phase_label(p: Phase) -> &'static str {
-    match p {
-        Phase::LocalFit => "local fit",
-        Phase::MultiStart => "multi-start",
-        Phase::Profile => "profiles",
-    }
 }
 
 #[cfg(test)]

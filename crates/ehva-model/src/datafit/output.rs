@@ -278,11 +278,8 @@ fn heading(s: &mut String, fit: &DatasetFit, fixed: &BTreeMap<String, f64>) {
     if let Some(ms) = &r.multistart {
         let _ = writeln!(
             s,
-            "multi-start: {} starts, {} converged, {} failed; {} distinct minima; cost {:.6e} .. {:.6e}; {} within the 95 % threshold of the best",
-            ms.n_starts,
-            ms.n_converged,
-            ms.n_failed,
-            ms.clusters.len(),
+            "multi-start: {}; cost {:.6e} .. {:.6e}; {} within the 95 % threshold of the best",
+            multistart_counts(ms),
             ms.cost_min,
             ms.cost_max,
             ms.n_equivalent
@@ -302,6 +299,38 @@ fn heading(s: &mut String, fit: &DatasetFit, fixed: &BTreeMap<String, f64>) {
 
 /// One line per free parameter: value, standard error, profile interval, unit, and a note
 /// (at a bound, not identifiable).
+/// The starts of a multi-start and where they ended, for the report and the study page:
+/// `17 starts screened (8 LM iterations each on a cheaper objective; 12 converged, in 1
+/// distinct minima), 1 polished: 1 converged, 0 failed; 1 distinct minima` (unscreened:
+/// `3 starts, 3 converged, 0 failed; 1 distinct minima`).
+pub fn multistart_counts(ms: &MultiStartSummary) -> String {
+    let ended = format!(
+        "{} converged, {} failed; {} distinct minima",
+        ms.n_converged,
+        ms.n_failed,
+        ms.clusters.len()
+    );
+    let Some(sc) = &ms.screening else {
+        return format!("{} starts, {ended}", ms.n_starts);
+    };
+    let on = if sc.cheap_objective {
+        "on a cheaper objective"
+    } else {
+        "on the full problem"
+    };
+    let minima = match sc.n_converged {
+        0 => String::new(),
+        _ => format!(", in {} distinct minima", sc.clusters.len()),
+    };
+    format!(
+        "{} starts screened ({} LM iterations each {on}; {} converged{minima}), {} polished: {ended}",
+        sc.n_screened,
+        sc.iterations,
+        sc.n_converged,
+        sc.polished.len()
+    )
+}
+
 fn parameter_table(s: &mut String, fit: &DatasetFit) {
     let _ = writeln!(s);
     let _ = writeln!(

@@ -26,7 +26,10 @@
 //!   row (`k = ceil(rows / max_rows)`), the rows taken as the run's own sequence (hysteresis
 //!   and sensor lag follow the subsampled order; both are rate-independent or slow against the
 //!   sweep). Lift traces are never decimated (their input steps would smear). The weights come
-//!   from every row all the same.
+//!   from every row all the same. *By information* ([`ProblemOptions::diagnosis_every_row`],
+//!   then [`ProblemData::keep_rows`]): the caller chooses each long static run's rows from the
+//!   Fisher information of its rows ([`super::decimate`]), kept in sample order as well; the
+//!   fitting copy holds those rows and [`ProblemData::selections`] states the loss.
 //! * *Settled initial pressure* (`settle_initial_pressure`): the fitting copy of a lift trace
 //!   carries the rest mean of `pA_Pa` ([`crate::runmodel::initial_chamber_pressure`]) in its
 //!   first row, and every simulation starts from the first finite `pA_Pa` sample of the copy
@@ -52,6 +55,7 @@ use ehva_estimate::stats::{effective_sample_size, lag1_autocorrelation};
 use ehva_sim::{Effect, EffectSet, Params};
 use rayon::prelude::*;
 
+use super::decimate::Selection;
 use super::{SetupError, Weights};
 use crate::runmodel::{
     self, fitted_channels, predict_from, run_params, Model, ModelError, Prediction,
@@ -80,11 +84,21 @@ impl ProblemOptions {
         per_run_effects: false,
     };
 
-    /// `ehva diagnose`: static runs decimated to at most about `max_rows` rows, settled initial
-    /// pressures, per-run effects.
+    /// `ehva diagnose` decimating by row count: static runs decimated to every `k`-th row, at
+    /// most about `max_rows` rows, settled initial pressures, per-run effects.
     pub fn diagnosis(max_rows: usize) -> Self {
         ProblemOptions {
             max_rows: Some(max_rows),
+            ..Self::diagnosis_every_row()
+        }
+    }
+
+    /// `ehva diagnose` before decimation by information: every row (the caller then keeps the
+    /// informative rows of each long static run, [`ProblemData::keep_rows`]), settled initial
+    /// pressures, per-run effects.
+    pub const fn diagnosis_every_row() -> Self {
+        ProblemOptions {
+            max_rows: None,
             settle_initial_pressure: true,
             per_run_effects: true,
         }
@@ -186,8 +200,12 @@ pub struct ProblemData<'a> {
     pub base: Model,
     /// Fitting copies of the runs, in dataset order (borrowed where nothing changed).
     pub fit_runs: Vec<Cow<'a, Run>>,
-    /// Decimation factor per run (1 = every row).
+    /// Decimation factor per run (1 = every row; for rows chosen by information, the mean
+    /// stride `ceil(rows / kept)`).
     pub decimation: Vec<usize>,
+    /// Per run: the rows kept by information and the loss stated ([`ProblemData::keep_rows`];
+    /// `None`: every row or every `k`-th).
+    pub selections: Vec<Option<Selection>>,
     pub weights: Weights,
     /// Effects each run can carry (every effect without [`ProblemOptions::per_run_effects`]).
     pub run_ok: Vec<EffectSet>,
@@ -202,22 +220,25 @@ fn decimate(run: &Run, k: usize) -> Cow<'_, Run> {
     if k <= 1 {
         return Cow::Borrowed(run);
     }
+    let rows: Vec<usize> = (0..run.table.n_rows()).step_by(k).collect();
+    Cow::Owned(subset(run, &rows))
+}
+
+/// The rows `rows` of `run` (in the order given), every column.
+fn subset(run: &Run, rows: &[usize]) -> Run {
     let mut out = run.clone();
     let cols = run
         .table
         .columns
         .iter()
         .map(|c| {
-            let mut nc = Column::new(
-                c.name.clone(),
-                c.values.iter().step_by(k).copied().collect(),
-            );
+            let mut nc = Column::new(c.name.clone(), rows.iter().map(|&i| c.values[i]).collect());
             nc.source_name = c.source_name.clone();
             nc
         })
         .collect();
     out.table = Table { columns: cols };
-    Cow::Owned(out)
+    out
 }
 
 /// Writes the initial chamber pressure of a lift run's simulation into the first row of its
@@ -313,12 +334,32 @@ impl<'a> ProblemData<'a> {
             ds,
             base,
             fit_runs,
+            selections: vec![None; decimation.len()],
             decimation,
             weights,
             run_ok,
             rest_rows,
             options,
         }
+    }
+
+    /// Fits run `ri` (a static run) on the rows `sel.kept` (increasing) of the recorded run
+    /// from now on, and states the selection; every row when `sel.kept` holds them all. The
+    /// weights stay those of every row; [`Self::predict_run`] with `full` still simulates
+    /// every row.
+    pub fn keep_rows(&mut self, ri: usize, sel: Selection) {
+        let run = &self.ds.runs[ri];
+        let rows = run.table.n_rows();
+        debug_assert!(sel.kept.windows(2).all(|w| w[0] < w[1]));
+        debug_assert!(sel.kept.last().is_none_or(|&k| k < rows));
+        if sel.kept.len() >= rows || sel.kept.is_empty() {
+            self.fit_runs[ri] = Cow::Borrowed(run);
+            self.decimation[ri] = 1;
+        } else {
+            self.fit_runs[ri] = Cow::Owned(subset(run, &sel.kept));
+            self.decimation[ri] = rows.div_ceil(sel.kept.len());
+        }
+        self.selections[ri] = Some(sel);
     }
 
     /// The residual layout of `runs` (dataset indices, in the order given) on the fitting
@@ -456,15 +497,30 @@ impl<'a> ProblemData<'a> {
         ri: usize,
         full: bool,
     ) -> Result<Prediction, ModelError> {
+        let s = self.sim_inputs(effects, set, theta, ri, full)?;
+        predict_from(&s.model, &s.params, self.ds.device.kind, s.run, s.pa0_pa)
+    }
+
+    /// What a simulation of run `ri` takes (the one rule for predictions and sensitivities):
+    /// the run copy, the model with the run's effects, the run's parameters and the initial
+    /// chamber pressure.
+    fn sim_inputs(
+        &self,
+        effects: EffectSet,
+        set: &ParamSet,
+        theta: &[f64],
+        ri: usize,
+        full: bool,
+    ) -> Result<SimInputs<'_>, ModelError> {
         // the fitting copy when it holds every row (it may carry the settled initial pressure)
         let run: &Run = if full && self.decimation[ri] > 1 {
             &self.ds.runs[ri]
         } else {
             &self.fit_runs[ri]
         };
-        let p = self.params_at(set, theta, ri)?;
-        let mut m = self.base.clone();
-        m.effects = self.run_effects(effects, ri);
+        let params = self.params_at(set, theta, ri)?;
+        let mut model = self.base.clone();
+        model.effects = self.run_effects(effects, ri);
         let mut pa0 = set
             .free_specs()
             .zip(theta)
@@ -480,7 +536,12 @@ impl<'a> ProblemData<'a> {
                     .and_then(|v| v.iter().copied().find(|x| x.is_finite()))
             });
         }
-        predict_from(&m, &p, self.ds.device.kind, run, pa0)
+        Ok(SimInputs {
+            run,
+            model,
+            params,
+            pa0_pa: pa0,
+        })
     }
 
     /// Weighted residuals of `layout` at `theta` for a model with `effects` and free
@@ -492,9 +553,33 @@ impl<'a> ProblemData<'a> {
         set: &ParamSet,
         theta: &[f64],
     ) -> Result<Vec<f64>, EvalError> {
+        self.residuals_keeping(layout, effects, set, theta, None)
+    }
+
+    /// [`ProblemData::residuals`], keeping each run's prediction in `last` (one slot per
+    /// layout run) when given.
+    fn residuals_keeping(
+        &self,
+        layout: &Layout,
+        effects: EffectSet,
+        set: &ParamSet,
+        theta: &[f64],
+        last: Option<&[LastPrediction]>,
+    ) -> Result<Vec<f64>, EvalError> {
         let parts: Vec<Result<Vec<f64>, EvalError>> = (0..layout.runs.len())
             .into_par_iter()
-            .map(|k| self.run_residuals(layout, k, effects, set, theta))
+            .map(|k| {
+                let ri = layout.runs[k];
+                let pred = self
+                    .predict_run(effects, set, theta, ri, false)
+                    .map_err(|e| EvalError::Failed(e.to_string()))?;
+                let r = self.run_residuals(layout, k, &pred);
+                if let Some(last) = last {
+                    *last[k].lock().unwrap_or_else(|e| e.into_inner()) =
+                        Some((theta.to_vec(), pred));
+                }
+                r
+            })
             .collect();
         let mut r = Vec::with_capacity(layout.n);
         for p in parts {
@@ -506,18 +591,14 @@ impl<'a> ProblemData<'a> {
         Ok(r)
     }
 
+    /// The weighted residuals of layout run `k` from its prediction `pred`.
     fn run_residuals(
         &self,
         layout: &Layout,
         k: usize,
-        effects: EffectSet,
-        set: &ParamSet,
-        theta: &[f64],
+        pred: &Prediction,
     ) -> Result<Vec<f64>, EvalError> {
         let ri = layout.runs[k];
-        let pred = self
-            .predict_run(effects, set, theta, ri, false)
-            .map_err(|e| EvalError::Failed(e.to_string()))?;
         let mut out = Vec::new();
         for s in &layout.slots[k] {
             let m = pred.channel(s.channel).ok_or_else(|| {
@@ -544,8 +625,17 @@ impl<'a> ProblemData<'a> {
             layout: Cow::Borrowed(layout),
             effects,
             set: Cow::Borrowed(set),
+            last: no_predictions(layout),
         }
     }
+}
+
+/// The inputs of one run's simulation ([`ProblemData::sim_inputs`]).
+struct SimInputs<'r> {
+    run: &'r Run,
+    model: Model,
+    params: Params,
+    pa0_pa: Option<f64>,
 }
 
 /// One model (effects + free parameters) on one layout of a dataset: the weighted
@@ -555,6 +645,20 @@ pub struct DatasetProblem<'p> {
     layout: Cow<'p, Layout>,
     effects: EffectSet,
     set: Cow<'p, ParamSet>,
+    /// Per layout run, the last prediction and the free values it was made at: a Jacobian
+    /// taken where the residuals were just evaluated (every LM iteration) reuses it instead
+    /// of solving the nominal again ([`runmodel::Device::predict_with_sensitivities`]).
+    last: Vec<LastPrediction>,
+}
+
+/// A run's last prediction and the free values it was made at.
+type LastPrediction = std::sync::Mutex<Option<(Vec<f64>, Prediction)>>;
+
+/// An empty [`DatasetProblem::last`] for `layout`.
+fn no_predictions(layout: &Layout) -> Vec<LastPrediction> {
+    (0..layout.runs.len())
+        .map(|_| std::sync::Mutex::new(None))
+        .collect()
 }
 
 impl<'p> DatasetProblem<'p> {
@@ -581,6 +685,7 @@ impl<'p> DatasetProblem<'p> {
         let layout = data.layout(&sorted)?;
         Ok(DatasetProblem {
             data: Cow::Owned(data),
+            last: no_predictions(&layout),
             layout: Cow::Owned(layout),
             effects: model.effects,
             set: Cow::Owned(set.clone()),
@@ -613,8 +718,13 @@ impl<'p> DatasetProblem<'p> {
 
     /// Weighted residuals at `theta`.
     pub fn residual_vector(&self, theta: &[f64]) -> Result<Vec<f64>, EvalError> {
-        self.data
-            .residuals(&self.layout, self.effects, &self.set, theta)
+        self.data.residuals_keeping(
+            &self.layout,
+            self.effects,
+            &self.set,
+            theta,
+            Some(&self.last),
+        )
     }
 }
 
@@ -638,4 +748,180 @@ impl Problem for DatasetProblem<'_> {
     fn blocks(&self) -> Vec<Block> {
         self.layout.blocks.clone()
     }
+
+    fn screening(&self) -> Option<Box<dyn Problem + '_>> {
+        screening_problem(self).map(|p| Box::new(p) as Box<dyn Problem + '_>)
+    }
+
+    /// From the model's forward sensitivities where every run's device has them
+    /// ([`runmodel::Device::predict_with_sensitivities`]), else `None` (finite differences).
+    fn jacobian(
+        &self,
+        theta: &[f64],
+        _r: &[f64],
+        cols: &[usize],
+    ) -> Option<Result<Vec<Vec<f64>>, EvalError>> {
+        sensitivity_jacobian(self, theta, cols)
+    }
+}
+
+/// Integrator tolerance of the screening copy of a lift-trace problem: the simulator's
+/// default. Screening only ranks multi-start points still far from the minimum, where cost
+/// differences are orders of magnitude above the integrator noise of this tolerance (a few
+/// cost units on bench-lift, see [`super::DataFitOptions::for_dataset`]), at about half the
+/// cost of a simulation at the fitting tolerance.
+pub const SCREENING_RTOL: f64 = 1e-5;
+
+/// The screening stand-in of `p` ([`Problem::screening`]): the same runs and weights with the
+/// integrator at [`SCREENING_RTOL`], where `p` holds a lift trace simulated more tightly;
+/// `None` otherwise (static runs are screened on the problem itself).
+fn screening_problem<'s>(p: &'s DatasetProblem<'_>) -> Option<DatasetProblem<'s>> {
+    let lift = p
+        .layout
+        .runs
+        .iter()
+        .any(|&ri| p.data.ds.runs[ri].test == TestKind::LiftTrace);
+    if !lift || p.data.base.sim.rtol >= SCREENING_RTOL {
+        return None;
+    }
+    let mut data: ProblemData<'s> = (*p.data).clone();
+    data.base.sim.rtol = SCREENING_RTOL;
+    Some(DatasetProblem {
+        data: Cow::Owned(data),
+        layout: Cow::Borrowed(&*p.layout),
+        effects: p.effects,
+        set: Cow::Borrowed(&*p.set),
+        last: no_predictions(&p.layout),
+    })
+}
+
+/// What free parameter `spec` is for run `run`'s simulation: a model parameter, its initial
+/// pressure, or nothing (another run's `symbol@run`, or a symbol the run's own settings
+/// override: moving it does not move the run's parameters).
+fn wrt_of<'s>(
+    data: &ProblemData,
+    set: &ParamSet,
+    theta: &[f64],
+    ri: usize,
+    c: usize,
+    spec: &'s ParamSpec,
+) -> Result<Option<runmodel::Wrt<'s>>, EvalError> {
+    let run = &data.ds.runs[ri];
+    let own = match spec.group.as_deref() {
+        None => true,
+        Some(g) => g == run.id.as_str(),
+    };
+    if !own {
+        return Ok(None);
+    }
+    if spec.symbol == INITIAL_PRESSURE {
+        return Ok(spec
+            .group
+            .is_some()
+            .then_some(runmodel::Wrt::InitialPressure));
+    }
+    let failed = |e: ModelError| EvalError::Failed(e.to_string());
+    let q0 = data.params_at(set, theta, ri).map_err(failed)?;
+    let mut bumped = theta.to_vec();
+    bumped[c] = if theta[c] == 0.0 { 1.0 } else { 2.0 * theta[c] };
+    let q1 = data.params_at(set, &bumped, ri).map_err(failed)?;
+    let moved = q0.get(&spec.symbol) != q1.get(&spec.symbol);
+    Ok(moved.then_some(runmodel::Wrt::Param(&spec.symbol)))
+}
+
+/// Run `k` of the layout's Jacobian rows for the free columns `cols` (one vector per column),
+/// from the device's sensitivities; `None` when the device has none.
+fn run_jacobian(
+    p: &DatasetProblem,
+    theta: &[f64],
+    cols: &[usize],
+    k: usize,
+) -> Option<Result<Vec<Vec<f64>>, EvalError>> {
+    let (data, layout, set) = (&*p.data, &*p.layout, &*p.set);
+    let ri = layout.runs[k];
+    let run: &Run = &data.fit_runs[ri];
+    let specs: Vec<&ParamSpec> = set.free_specs().collect();
+    let mut wrt = Vec::new();
+    let mut which = Vec::with_capacity(cols.len()); // index into wrt per column
+    for &c in cols {
+        match wrt_of(data, set, theta, ri, c, specs[c]) {
+            Ok(Some(w)) => {
+                which.push(Some(wrt.len()));
+                wrt.push(w);
+            }
+            Ok(None) => which.push(None),
+            Err(e) => return Some(Err(e)),
+        }
+    }
+    let failed = |e: ModelError| EvalError::Failed(e.to_string());
+    let si = match data.sim_inputs(p.effects, set, theta, ri, false) {
+        Ok(si) => si,
+        Err(e) => return Some(Err(failed(e))),
+    };
+    let device = runmodel::device(data.ds.device.kind);
+    if let Err(e) = device.check_run(si.run) {
+        return Some(Err(failed(e)));
+    }
+    // the prediction the residuals at this very point made, if they did
+    let nominal = p.last[k]
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .as_ref()
+        .filter(|(at, _)| at.as_slice() == theta)
+        .map(|(_, pred)| pred.clone());
+    let (_, sens) = match device.predict_with_sensitivities(
+        &si.model,
+        &si.params,
+        si.run,
+        si.pa0_pa,
+        &wrt,
+        nominal.as_ref(),
+    )? {
+        Ok(x) => x,
+        Err(e) => return Some(Err(failed(e))),
+    };
+    let n_run: usize = layout.slots[k].iter().map(|s| s.rows.len()).sum();
+    let mut out = Vec::with_capacity(cols.len());
+    for w in which {
+        let Some(w) = w else {
+            out.push(vec![0.0; n_run]);
+            continue;
+        };
+        let mut col = Vec::with_capacity(n_run);
+        for slot in &layout.slots[k] {
+            let Some(d) = sens[w].channels.get(slot.channel) else {
+                return Some(Err(EvalError::Failed(format!(
+                    "run `{}`: no sensitivity of `{}`",
+                    run.id, slot.channel
+                ))));
+            };
+            col.extend(slot.rows.iter().map(|&i| d[i] / slot.sigma));
+        }
+        out.push(col);
+    }
+    Some(Ok(out))
+}
+
+/// The Jacobian of [`DatasetProblem`] from forward sensitivities, runs in parallel; `None` as
+/// soon as one run's device has none (the whole Jacobian then comes from finite differences).
+fn sensitivity_jacobian(
+    p: &DatasetProblem,
+    theta: &[f64],
+    cols: &[usize],
+) -> Option<Result<Vec<Vec<f64>>, EvalError>> {
+    let parts: Vec<Option<Result<Vec<Vec<f64>>, EvalError>>> = (0..p.layout.runs.len())
+        .into_par_iter()
+        .map(|k| run_jacobian(p, theta, cols, k))
+        .collect();
+    let mut columns = vec![Vec::with_capacity(p.layout.n); cols.len()];
+    for part in parts {
+        let part = match part? {
+            Ok(x) => x,
+            Err(e) => return Some(Err(e)),
+        };
+        for (col, rows) in columns.iter_mut().zip(part) {
+            col.extend(rows);
+        }
+    }
+    Some(Ok(columns))
 }

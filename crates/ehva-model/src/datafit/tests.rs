@@ -104,6 +104,8 @@ fn flow_fit_recovers_laps_within_1um_and_coefficients_within_2_percent() {
     opts.fit.multistart = Some(MultiStartOptions {
         n_starts: 6,
         seed: 3,
+        // every start to convergence (checked below), not screened
+        polish: None,
         ..MultiStartOptions::default()
     });
     let fit = quick(&ds, &["x0S", "x0T", "K_QS", "K_QT"], &opts);
@@ -741,4 +743,60 @@ fn per_run_effects_only_with_the_option() {
     assert_eq!(diag.run_effects(lag, 0), EffectSet::NONE);
     let hyst = EffectSet::NONE.with(ehva_sim::Effect::Hysteresis);
     assert_eq!(diag.run_effects(hyst, 0), hyst);
+}
+
+/// Issue 13: the lift fit with the Jacobian from forward sensitivities (the default) lands on
+/// the finite-difference fit's estimate within 0.1 of its standard errors, with its standard
+/// errors within 2 %, and takes far fewer simulations (so the sensitivity path is the one
+/// taken). Two runs with every kind of event (seating, piston stop, separation, rejoin).
+#[test]
+fn lift_fit_with_sensitivities_agrees_with_finite_differences() {
+    let truth = Params {
+        C: 35.0,
+        F_t: 12.0,
+        k_v: 3.0e-12,
+        V0: 4.0e-6,
+        ..Params::default()
+    };
+    let ds = lift_dataset(
+        &truth,
+        &[("p10_B", 10.0, -10.0), ("p08_A", 8.0, -1.2)],
+        0.04,
+        11,
+    );
+    let mut start = crate::runmodel::device_params(&ds, &Params::default()).unwrap();
+    start.C = 1.3 * truth.C;
+    start.F_t = 0.7 * truth.F_t;
+    start.k_v = 1.3 * truth.k_v;
+    start.V0 = 0.7 * truth.V0;
+    let model = Model::new(start, EffectSet::NONE);
+    let free: Vec<String> = ["C", "F_t", "k_v", "V0", "E"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let set = param_set(&model, &ds, &free, &[], &[0, 1], &BTreeMap::new()).unwrap();
+    let (mut opts, model) = DataFitOptions::for_dataset(&ds, &model);
+    opts.fit.profile.enabled = false;
+    assert!(opts.fit.lm.fd.analytic);
+    let sens = fit_dataset(&model, &ds, &set, &[0, 1], &opts, &|_| {}).unwrap();
+    opts.fit.lm.fd.analytic = false;
+    let fd = fit_dataset(&model, &ds, &set, &[0, 1], &opts, &|_| {}).unwrap();
+    let (a, b) = (&sens.result, &fd.result);
+    assert!(a.converged && b.converged, "{} / {}", a.status, b.status);
+    for s in &free {
+        let se = b.stderr[s].expect("identifiable");
+        let d = (a.parameters[s] - b.parameters[s]) / se;
+        let se_ratio = a.stderr[s].unwrap() / se;
+        eprintln!(
+            "{s}: {:e} vs {:e}: {d:.4} se; se ratio {se_ratio:.4}",
+            a.parameters[s], b.parameters[s]
+        );
+        assert!(d.abs() < 0.1, "{s}: {d} standard errors apart");
+        assert!((se_ratio - 1.0).abs() < 0.02, "{s}: se ratio {se_ratio}");
+    }
+    eprintln!(
+        "evaluations: {} (sensitivities) vs {} (FD)",
+        a.evaluations, b.evaluations
+    );
+    assert!(2 * a.evaluations < b.evaluations);
 }

@@ -15,6 +15,22 @@ use ehva_sim::{Effect, Params};
 
 use super::{double, er, single, stand, Model, ModelError, Prediction};
 
+/// What a sensitivity is taken with respect to (issue 13, forward sensitivities).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wrt<'a> {
+    /// A model parameter, by its MODEL.md symbol ([`Params::get`]/[`Params::set`]).
+    Param(&'a str),
+    /// The initial chamber pressure of a lift trace (the `pa0_pa` of [`Device::predict`]).
+    InitialPressure,
+}
+
+/// The derivative of every predicted channel with respect to one [`Wrt`]: per channel name
+/// (as [`Prediction::channel`]), one value per row of the run, in SI units per SI unit.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Sensitivity {
+    pub channels: std::collections::BTreeMap<&'static str, Vec<f64>>,
+}
+
 /// One kind of device under test: what the model predicts of it and how.
 pub trait Device: Sync {
     /// The `[device] kind` this device models.
@@ -47,6 +63,24 @@ pub trait Device: Sync {
         run: &Run,
         pa0_pa: Option<f64>,
     ) -> Result<Prediction, ModelError>;
+
+    /// [`Device::predict`] with the forward sensitivities of its channels with respect to
+    /// each of `wrt` (one [`Sensitivity`] per entry, in order), computed from the model's own
+    /// sensitivity equations. `nominal`, when given, is this very prediction (the caller has
+    /// just made it): a device whose sensitivities do not need the solution's own stepping
+    /// (the static stands) starts from it instead of solving again. `None`: this device (or
+    /// this run's test) has none, and the caller falls back to finite differences.
+    fn predict_with_sensitivities(
+        &self,
+        _model: &Model,
+        _p: &Params,
+        _run: &Run,
+        _pa0_pa: Option<f64>,
+        _wrt: &[Wrt],
+        _nominal: Option<&Prediction>,
+    ) -> Option<Result<(Prediction, Vec<Sensitivity>), ModelError>> {
+        None
+    }
 }
 
 /// The registry: the device of a dataset's kind.

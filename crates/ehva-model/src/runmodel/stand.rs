@@ -6,10 +6,10 @@
 
 use ehva_data::{DeviceKind, Run, TestKind};
 use ehva_sim::statics::{self, StaticTest, ValveKind};
-use ehva_sim::{Effect, Params, ServovalveModel, SimError, Target};
+use ehva_sim::{Effect, EffectSet, Params, ServovalveModel, SimError, Target};
 
 use super::conditions::check_supplied;
-use super::device::{unsupported, Device};
+use super::device::{unsupported, Device, Sensitivity, Wrt};
 use super::{as_input, dynamic, Model, ModelError, Prediction};
 
 /// A servovalve of one valve kind on the static stands.
@@ -87,6 +87,73 @@ impl Device for Stand {
         }
         self.predict_static(model, p, run)
     }
+
+    /// The static tests' sensitivities of [`statics::simulate_static_with_sensitivities`]
+    /// (implicit function theorem on each row, then along the sample order). `None` (finite
+    /// differences) for the dynamic tests, the flapper-nozzle model, a `wrt` of
+    /// [`Wrt::InitialPressure`] (a stand has no chamber to start), and a run whose
+    /// linearisation is singular on some row.
+    fn predict_with_sensitivities(
+        &self,
+        model: &Model,
+        p: &Params,
+        run: &Run,
+        _pa0_pa: Option<f64>,
+        wrt: &[Wrt],
+        nominal: Option<&Prediction>,
+    ) -> Option<Result<(Prediction, Vec<Sensitivity>), ModelError>> {
+        if matches!(
+            run.test,
+            TestKind::StepResponse | TestKind::FrequencyResponse
+        ) || model.servovalve == ServovalveModel::FlapperNozzle
+        {
+            return None;
+        }
+        let symbols = wrt
+            .iter()
+            .map(|w| match w {
+                Wrt::Param(s) => Some(*s),
+                Wrt::InitialPressure => None,
+            })
+            .collect::<Option<Vec<&str>>>()?;
+        let solved = self.with_static_run(model, run, |sr, effects| {
+            let (out, d) = match nominal {
+                Some(Prediction::Static(out)) => {
+                    let d = statics::static_sensitivities(
+                        p,
+                        model.servovalve,
+                        effects,
+                        sr,
+                        out,
+                        &symbols,
+                    )?;
+                    (out.clone(), d)
+                }
+                _ => statics::simulate_static_with_sensitivities(
+                    p,
+                    model.servovalve,
+                    effects,
+                    sr,
+                    &symbols,
+                )?,
+            };
+            Ok((out, d, statics::static_channel(sr.test)))
+        });
+        let (out, d, channel) = match solved {
+            Ok(v) => v,
+            Err(e) => return Some(Err(e)),
+        };
+        if d.iter().flatten().any(|v| !v.is_finite()) {
+            return None;
+        }
+        let sens = d
+            .into_iter()
+            .map(|v| Sensitivity {
+                channels: [(channel, v)].into_iter().collect(),
+            })
+            .collect();
+        Some(Ok((Prediction::Static(out), sens)))
+    }
 }
 
 impl Stand {
@@ -97,6 +164,20 @@ impl Stand {
         p: &Params,
         run: &Run,
     ) -> Result<Prediction, ModelError> {
+        let out = self.with_static_run(model, run, |sr, effects| {
+            statics::simulate_static(p, model.servovalve, effects, sr)
+        })?;
+        Ok(Prediction::Static(out))
+    }
+
+    /// Calls `f` with the simulator's form of a static stand run and the effects that act on
+    /// it; a simulator error becomes the run's.
+    fn with_static_run<T>(
+        &self,
+        model: &Model,
+        run: &Run,
+        f: impl FnOnce(&statics::StaticRun, EffectSet) -> Result<T, SimError>,
+    ) -> Result<T, ModelError> {
         let bad = |message: String| ModelError::Run {
             run: run.id.clone(),
             message,
@@ -149,13 +230,10 @@ impl Stand {
         let mut effects = model.effects;
         effects.remove(Effect::SpoolFriction);
         effects.remove(Effect::FlapperNullBias);
-        let out = statics::simulate_static(p, model.servovalve, effects, &sr).map_err(
-            |source: SimError| ModelError::Sim {
-                run: run.id.clone(),
-                source,
-            },
-        )?;
-        Ok(Prediction::Static(out))
+        f(&sr, effects).map_err(|source: SimError| ModelError::Sim {
+            run: run.id.clone(),
+            source,
+        })
     }
 }
 
@@ -205,5 +283,131 @@ mod tests {
             e.to_string().contains("cannot be run on a servovalve_4way"),
             "{e}"
         );
+    }
+
+    /// A 4-way internal-leakage sweep up and down through the null, with its sample times.
+    fn leakage_sweep() -> Run {
+        let i: Vec<f64> = (0..=60)
+            .map(|k| -0.004_13 + 0.008_21 * (30 - (k as i64 - 30).abs()) as f64 / 30.0)
+            .collect();
+        let t: Vec<f64> = (0..i.len()).map(|k| 0.1 * k as f64).collect();
+        let mut r = Run::new(
+            "lk",
+            TestKind::InternalLeakage,
+            Table::new()
+                .with("t_s", t)
+                .with("i_A", i)
+                .with("q_m3s", vec![0.0; 61]),
+        );
+        r.conditions.insert("supply_pressure_Pa".into(), 2.0546e7);
+        r
+    }
+
+    #[test]
+    fn the_stand_s_sensitivities_match_finite_differences_of_its_prediction() {
+        // the effects the real valve's diagnosis selects, off their nulls
+        let p = Params {
+            k_x: 0.01,
+            x_PA: 1.0e-6,
+            x_AT: -0.5e-6,
+            c_r: 3.0e-6,
+            p_c0: 1.0e5,
+            h: 2.0e-4,
+            G_p: 2.3e-9,
+            tau_m: 0.3,
+            ..Params::default()
+        };
+        let effects = [
+            Effect::PilotFlow,
+            Effect::Hysteresis,
+            Effect::ClearanceLeakage,
+            Effect::LaminarTransition,
+            Effect::SensorLag,
+        ]
+        .into_iter()
+        .fold(EffectSet::NONE, EffectSet::with);
+        let model = Model::new(p.clone(), effects);
+        let run = leakage_sweep();
+        let syms = ["K_PA", "x_PA", "x_AT", "c_r", "h", "G_p", "tau_m", "p_c0"];
+        let wrt: Vec<Wrt> = syms.iter().map(|s| Wrt::Param(s)).collect();
+        let (pred, sens) = FOUR_WAY
+            .predict_with_sensitivities(&model, &p, &run, None, &wrt, None)
+            .unwrap()
+            .unwrap();
+        let nominal = FOUR_WAY.predict(&model, &p, &run, None).unwrap();
+        assert_eq!(pred.channel("q_m3s"), nominal.channel("q_m3s"));
+        // started from the caller's nominal, the same sensitivities, bit for bit
+        let (_, again) = FOUR_WAY
+            .predict_with_sensitivities(&model, &p, &run, None, &wrt, Some(&nominal))
+            .unwrap()
+            .unwrap();
+        assert_eq!(again, sens);
+        for (sym, s) in syms.iter().zip(&sens) {
+            let s = &s.channels["q_m3s"];
+            let v = p.get(sym).unwrap();
+            let h = 1e-5 * v.abs().max(1e-6);
+            let at = |x: f64| {
+                let mut q = p.clone();
+                q.set(sym, x).unwrap();
+                let pr = FOUR_WAY.predict(&model, &q, &run, None).unwrap();
+                pr.channel("q_m3s").unwrap().to_vec()
+            };
+            let (up, down) = (at(v + h), at(v - h));
+            let fd: Vec<f64> = up
+                .iter()
+                .zip(&down)
+                .map(|(a, b)| (a - b) / (2.0 * h))
+                .collect();
+            let scale = fd.iter().fold(0.0_f64, |m, d| m.max(d.abs()));
+            assert!(scale > 0.0, "{sym}");
+            for (k, (a, b)) in s.iter().zip(&fd).enumerate() {
+                // the tolerance of ehva-sim's statics::sens tests (see there)
+                assert!(
+                    (a - b).abs() <= 1e-5 * scale,
+                    "d/d{sym} row {k}: {a} vs {b}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_stand_leaves_dynamic_tests_and_the_initial_pressure_to_finite_differences() {
+        let model = Model::new(Params::default(), EffectSet::NONE);
+        let p = &model.params;
+        let run = leakage_sweep();
+        let by_symbol = [Wrt::Param("K_PA")];
+        let pa0 = [Wrt::Param("K_PA"), Wrt::InitialPressure];
+        assert!(FOUR_WAY
+            .predict_with_sensitivities(&model, p, &run, None, &pa0, None)
+            .is_none());
+        let mut step = run.clone();
+        step.test = TestKind::StepResponse;
+        assert!(FOUR_WAY
+            .predict_with_sensitivities(&model, p, &step, None, &by_symbol, None)
+            .is_none());
+        let mut flapper = Model::new(Params::default(), EffectSet::NONE);
+        flapper.servovalve = ServovalveModel::FlapperNozzle;
+        assert!(FOUR_WAY
+            .predict_with_sensitivities(&flapper, p, &run, None, &by_symbol, None)
+            .is_none());
+        // an unknown symbol is the caller's error, not a fallback
+        let e = FOUR_WAY
+            .predict_with_sensitivities(&model, p, &run, None, &[Wrt::Param("K_XY")], None)
+            .unwrap()
+            .unwrap_err();
+        assert!(e.to_string().contains("K_XY"), "{e}");
+        // a 3-way stand answers too, on its measured channel
+        let mut nlf = no_load_flow();
+        nlf.edge = Some(ehva_data::Edge3::PA);
+        let open = Params {
+            x0S: 0.0,
+            ..Params::default()
+        };
+        let (_, s) = THREE_WAY
+            .predict_with_sensitivities(&model, &open, &nlf, None, &[Wrt::Param("K_QS")], None)
+            .unwrap()
+            .unwrap();
+        let d = &s[0].channels["q_m3s"];
+        assert!(d[2] > 0.0 && d[0] == 0.0, "{d:?}");
     }
 }

@@ -63,7 +63,7 @@ fn triggers(r: Regime, rigid: bool) -> &'static [Trigger] {
 }
 
 /// The oriented event function.
-fn g(d: &Drive, tr: Trigger, t: f64, s: &Vector) -> f64 {
+pub(crate) fn g(d: &Drive, tr: Trigger, t: f64, s: &Vector) -> f64 {
     let y = s[d.lay.y];
     match tr {
         Trigger::SeatedRelease => d.rest_force(s, 0.0, d.pcyl_at(t)),

@@ -45,6 +45,7 @@
 pub mod double;
 mod events;
 mod model;
+pub mod sens;
 mod servo;
 #[cfg(test)]
 mod tests;
@@ -52,7 +53,7 @@ mod tests;
 pub use crate::integrate::SolverStats;
 
 use crate::effects::EffectSet;
-use crate::integrate::{Rodas4, StepError, Tolerance, NMAX};
+use crate::integrate::{Factor, Rodas4, Step, StepError, Tolerance, Vector, NMAX};
 use crate::params::Params;
 use crate::{Input, ServovalveModel, SimError};
 use model::{corners, Drive, InMode, Regime};
@@ -277,26 +278,215 @@ pub fn simulate_lift(
     integrate_run(&drive, run, opts, s0, mode)
 }
 
+/// What follows the nominal integration step by step (the forward sensitivities of
+/// [`sens`]); `()` follows nothing, and then the loop is the nominal one, bit for bit. The
+/// hooks see every accepted step, every recorded row, every event and every projection.
+pub(crate) trait Tracker {
+    /// Whether the tracker runs (the stepper then keeps its factorisations).
+    const ON: bool;
+    /// At the start, after the entry rules: state `s` in regime `r` at `t`.
+    fn start(&mut self, d: &Drive, r: Regime, t: f64, s: &Vector) -> Result<(), SimError>;
+    /// After each accepted step in regime `r` (its factorisation in `f`).
+    fn step(&mut self, d: &Drive, r: Regime, step: &Step, f: &Factor);
+    /// A recorded row at `t` (state `st`, pinned to `mode`).
+    fn record(&mut self, d: &Drive, t: f64, mode: Mode, st: &Vector);
+    /// The step ended without an event.
+    fn advance(&mut self);
+    /// An event of `tr` at `te`: state `minus` in regime `r0` before, `plus` in `r1` after.
+    #[allow(clippy::too_many_arguments)]
+    fn event(
+        &mut self,
+        d: &Drive,
+        tr: events::Trigger,
+        te: f64,
+        r0: Regime,
+        minus: &Vector,
+        r1: Regime,
+        plus: &Vector,
+    ) -> Result<(), SimError>;
+    /// After the pin of the resting modes and the vapour-floor projection of the state `s`
+    /// (`floored`: `p_A` was lifted onto the floor).
+    fn project(&mut self, d: &Drive, mode: Mode, s: &Vector, floored: bool);
+}
+
+impl Tracker for () {
+    const ON: bool = false;
+    fn start(&mut self, _: &Drive, _: Regime, _: f64, _: &Vector) -> Result<(), SimError> {
+        Ok(())
+    }
+    fn step(&mut self, _: &Drive, _: Regime, _: &Step, _: &Factor) {}
+    fn record(&mut self, _: &Drive, _: f64, _: Mode, _: &Vector) {}
+    fn advance(&mut self) {}
+    fn event(
+        &mut self,
+        _: &Drive,
+        _: events::Trigger,
+        _: f64,
+        _: Regime,
+        _: &Vector,
+        _: Regime,
+        _: &Vector,
+    ) -> Result<(), SimError> {
+        Ok(())
+    }
+    fn project(&mut self, _: &Drive, _: Mode, _: &Vector, _: bool) {}
+}
+
 /// Integrates from a given state and mode (tests start free oscillations this way).
 pub(crate) fn integrate_run(
     drive: &Drive,
     run: &LiftRun,
     opts: &SimOptions,
+    s: crate::integrate::Vector,
+    mode: Mode,
+) -> Result<LiftOutput, SimError> {
+    integrate_tracked(drive, run, opts, s, mode, &mut ())
+}
+
+/// [`integrate_run`] followed by `tracker`.
+pub(crate) fn integrate_tracked<T: Tracker>(
+    drive: &Drive,
+    run: &LiftRun,
+    opts: &SimOptions,
     mut s: crate::integrate::Vector,
     mode: Mode,
+    tracker: &mut T,
 ) -> Result<LiftOutput, SimError> {
     let t_s = run.t_s;
     let n_out = t_s.len();
     let (t_start, t_end) = (t_s[0], t_s[n_out - 1]);
-    let mut regime = Regime {
-        mode,
-        contact: drive.contact_of(&s),
-    };
-    if mode != Mode::Together {
-        regime.contact = model::Contact::Free;
-    }
+    let (bps, rough) = stop_points(run);
+    let mut out = empty_output(drive, t_s);
+    let mut regime = start_run(drive, mode, t_start, &mut s, &mut out, tracker)?;
+    let mut next_out = 1;
 
-    // Stop at sharp corners of the input and of p_cyl (at every row if they are rough).
+    let tol = tolerance(drive, opts, t_end);
+    let mut stepper = Rodas4::new(1e-6_f64.min(opts.max_step_s));
+    if T::ON {
+        stepper.keep_factor();
+    }
+    let mut t = t_start;
+    let mut bp = 0;
+    let mut row = 1;
+    let mut fired = None;
+    let mut same_time_events = 0usize;
+
+    while t < t_end {
+        if stepper.stats.steps >= MAX_STEPS {
+            return Err(SimError::Integration {
+                t_s: t,
+                reason: format!("more than {MAX_STEPS} steps"),
+            });
+        }
+        // Limits closer than `near` count as reached (an event may land a hair before one).
+        let near = tol.h_min * 100.0;
+        let mut t_limit = next_limit(&bps, &mut bp, t + near, t_end);
+        if rough {
+            t_limit = next_row_limit(t_s, &mut row, t + near, t_limit);
+        }
+        if t_end - t <= near {
+            break;
+        }
+        let sys = InMode { drive, regime };
+        let mode = regime.mode;
+        let step = stepper
+            .step(&sys, t, &s, t_limit, &tol)
+            .map_err(|e| step_error(e, mode))?;
+        if bp < bps.len() && step.t1 == bps[bp] {
+            // at a sharp input corner: the next step starts on a new slope
+            stepper.h = stepper.h.min(H_AFTER_CORNER_S);
+        }
+        if T::ON {
+            if let Some(f) = stepper.factor() {
+                tracker.step(drive, regime, &step, f);
+            }
+        }
+        let hit = events::detect(drive, regime, &step, fired);
+        let t_seg = hit.map_or(step.t1, |(_, te)| te);
+        next_out = record_rows(
+            drive,
+            &step,
+            mode,
+            t_s,
+            (next_out, t_seg),
+            &mut out,
+            tracker,
+        );
+        match hit {
+            None => {
+                s = step.y1;
+                t = step.t1;
+                if T::ON {
+                    tracker.advance();
+                }
+                fired = None;
+                same_time_events = 0;
+            }
+            Some((tr, te)) => {
+                step.eval(te, &mut s);
+                same_time_events = if te == t { same_time_events + 1 } else { 0 };
+                t = te;
+                let (r0, minus) = (regime, s);
+                regime = events::apply(drive, tr, te, &mut s, &mut out.events);
+                if T::ON {
+                    tracker.event(drive, tr, te, r0, &minus, regime, &s)?;
+                }
+                fired = Some(tr);
+                // An impact or mode change excites the stiff pressure dynamics: restart small
+                // (the controller grows the step 6x per step) rather than be rejected repeatedly.
+                stepper.restart();
+                stepper.h = stepper.h.min(H_AFTER_EVENT_S);
+                check_settles(out.events.len(), same_time_events, t)?;
+            }
+        }
+        let floored = pin_and_floor(drive, regime.mode, &mut s);
+        if T::ON {
+            tracker.project(drive, regime.mode, &s, floored);
+        }
+    }
+    // Rows not yet recorded can only lie within `near` of the end: the state is final there.
+    while next_out < n_out {
+        if T::ON {
+            tracker.record(drive, t_s[next_out], regime.mode, &s);
+        }
+        record_row(drive, &mut out, t_s[next_out], &s, regime.mode);
+        next_out += 1;
+    }
+    out.stats = stepper.stats;
+    Ok(out)
+}
+
+/// The regime the run starts in from state `s` in `mode` at `t_start` (the entry events
+/// applied to `s`), with the first row recorded.
+fn start_run<T: Tracker>(
+    drive: &Drive,
+    mode: Mode,
+    t_start: f64,
+    s: &mut crate::integrate::Vector,
+    out: &mut LiftOutput,
+    tracker: &mut T,
+) -> Result<Regime, SimError> {
+    let regime = Regime {
+        mode,
+        // only the mode `together` has a contact state to start from
+        contact: match mode {
+            Mode::Together => drive.contact_of(s),
+            _ => model::Contact::Free,
+        },
+    };
+    let regime = events::entry(drive, regime, t_start, s, &mut out.events);
+    if T::ON {
+        tracker.start(drive, regime, t_start, s)?;
+        tracker.record(drive, t_start, regime.mode, s);
+    }
+    record_row(drive, out, t_start, s, regime.mode);
+    Ok(regime)
+}
+
+/// Where the stepper must stop: the sharp corners of the input and of `p_cyl`; `true` when
+/// they are rough (then at every row).
+fn stop_points(run: &LiftRun) -> (Vec<f64>, bool) {
+    let t_s = run.t_s;
     let mut c = corners(t_s, run.input.samples());
     if let Some(pc) = run.pcyl_pa {
         let cp = corners(t_s, pc);
@@ -305,9 +495,13 @@ pub(crate) fn integrate_run(
         c.major.dedup();
         c.rough |= cp.rough;
     }
-    let (bps, rough) = (c.major, c.rough);
+    (c.major, c.rough)
+}
 
-    let mut out = LiftOutput {
+/// The output of a run at rows `t_s`, no row recorded yet.
+fn empty_output(drive: &Drive, t_s: &[f64]) -> LiftOutput {
+    let n_out = t_s.len();
+    LiftOutput {
         t_s: t_s.to_vec(),
         y_m: Vec::with_capacity(n_out),
         y_true_m: Vec::with_capacity(n_out),
@@ -320,140 +514,132 @@ pub(crate) fn integrate_run(
         events: Vec::new(),
         stats: SolverStats::default(),
         y_rest_m: drive.y_rest,
-    };
+    }
+}
+
+/// Appends the row at `t` with state `st` in `mode` to `out`.
+fn record_row(
+    drive: &Drive,
+    out: &mut LiftOutput,
+    t: f64,
+    st: &crate::integrate::Vector,
+    mode: Mode,
+) {
     let lay = drive.lay;
-    let record = |out: &mut LiftOutput, t: f64, st: &crate::integrate::Vector, mode: Mode| {
-        out.y_m.push(drive.measured_lift(st));
-        out.y_true_m.push(st[lay.y]);
-        out.v_m_s.push(st[lay.v]);
-        out.pa_pa.push(st[lay.pa]);
-        if let Some(k) = lay.pb {
-            out.pb_pa.push(st[k]);
+    out.y_m.push(drive.measured_lift(st));
+    out.y_true_m.push(st[lay.y]);
+    out.v_m_s.push(st[lay.v]);
+    out.pa_pa.push(st[lay.pa]);
+    if let Some(k) = lay.pb {
+        out.pb_pa.push(st[k]);
+    }
+    out.i_a.push(drive.current(t, st));
+    out.x_m.push(drive.x_e(st));
+    out.mode.push(mode);
+}
+
+/// Records the rows from `next_out` up to `t_seg` from `step`'s dense output (pinned to
+/// `mode`'s resting states); returns the next row to record.
+fn record_rows<T: Tracker>(
+    drive: &Drive,
+    step: &Step,
+    mode: Mode,
+    t_s: &[f64],
+    (mut next_out, t_seg): (usize, f64),
+    out: &mut LiftOutput,
+    tracker: &mut T,
+) -> usize {
+    let mut buf = [0.0; NMAX];
+    while next_out < t_s.len() && t_s[next_out] <= t_seg {
+        let to = t_s[next_out];
+        step.eval(to, &mut buf);
+        events::pin(drive, mode, &mut buf);
+        if T::ON {
+            tracker.record(drive, to, mode, &buf);
         }
-        out.i_a.push(drive.current(t, st));
-        out.x_m.push(drive.x_e(st));
-        out.mode.push(mode);
-    };
+        record_row(drive, out, to, &buf, mode);
+        next_out += 1;
+    }
+    next_out
+}
 
-    regime = events::entry(drive, regime, t_start, &mut s, &mut out.events);
-    record(&mut out, t_start, &s, regime.mode);
-    let mut next_out = 1;
-
+/// The stepper's tolerances for a run ending at `t_end`.
+fn tolerance(drive: &Drive, opts: &SimOptions, t_end: f64) -> Tolerance {
     let mut atol = [0.0; NMAX];
-    for (k, a) in atol.iter_mut().enumerate().take(lay.n) {
+    for (k, a) in atol.iter_mut().enumerate().take(drive.lay.n) {
         *a = opts.atol_scale * opts.rtol * drive.scale(k);
     }
-    let tol = Tolerance {
+    Tolerance {
         rtol: opts.rtol,
         atol,
         h_max: opts.max_step_s,
         h_min: 1e-14 * (1.0 + t_end.abs()),
-    };
-    let mut stepper = Rodas4::new(1e-6_f64.min(opts.max_step_s));
-    let mut t = t_start;
-    let mut bp = 0;
-    let mut row = 1;
-    let mut fired = None;
-    let mut same_time_events = 0usize;
-    let mut buf = [0.0; NMAX];
+    }
+}
 
-    while t < t_end {
-        if stepper.stats.steps >= MAX_STEPS {
-            return Err(SimError::Integration {
-                t_s: t,
-                reason: format!("more than {MAX_STEPS} steps"),
-            });
-        }
-        // Limits closer than `near` count as reached (an event may land a hair before one).
-        let near = tol.h_min * 100.0;
-        while bp < bps.len() && bps[bp] <= t + near {
-            bp += 1;
-        }
-        let mut t_limit = if bp < bps.len() {
-            bps[bp].min(t_end)
-        } else {
-            t_end
-        };
-        if rough {
-            while row < n_out && t_s[row] <= t + near {
-                row += 1;
-            }
-            if row < n_out {
-                t_limit = t_limit.min(t_s[row]);
-            }
-        }
-        if t_end - t <= near {
-            break;
-        }
-        let sys = InMode { drive, regime };
-        let mode = regime.mode;
-        let step = stepper
-            .step(&sys, t, &s, t_limit, &tol)
-            .map_err(|e| match e {
-                StepError::StepTooSmall { t, h } => SimError::Integration {
-                    t_s: t,
-                    reason: format!("step size {h:e} s below the minimum (mode {})", mode.name()),
-                },
-                StepError::NonFinite { t } => SimError::Integration {
-                    t_s: t,
-                    reason: format!("non-finite right-hand side (mode {})", mode.name()),
-                },
-            })?;
-        if bp < bps.len() && step.t1 == bps[bp] {
-            // at a sharp input corner: the next step starts on a new slope
-            stepper.h = stepper.h.min(H_AFTER_CORNER_S);
-        }
-        let hit = events::detect(drive, regime, &step, fired);
-        let t_seg = hit.map_or(step.t1, |(_, te)| te);
-        while next_out < n_out && t_s[next_out] <= t_seg {
-            let to = t_s[next_out];
-            step.eval(to, &mut buf);
-            events::pin(drive, mode, &mut buf);
-            record(&mut out, to, &buf, mode);
-            next_out += 1;
-        }
-        match hit {
-            None => {
-                s = step.y1;
-                t = step.t1;
-                fired = None;
-                same_time_events = 0;
-            }
-            Some((tr, te)) => {
-                step.eval(te, &mut s);
-                same_time_events = if te == t { same_time_events + 1 } else { 0 };
-                t = te;
-                regime = events::apply(drive, tr, te, &mut s, &mut out.events);
-                fired = Some(tr);
-                // An impact or mode change excites the stiff pressure dynamics: restart small
-                // (the controller grows the step 6x per step) rather than be rejected repeatedly.
-                stepper.restart();
-                stepper.h = stepper.h.min(H_AFTER_EVENT_S);
-                if out.events.len() > MAX_EVENTS || same_time_events > 20 {
-                    return Err(SimError::Integration {
-                        t_s: t,
-                        reason: format!(
-                            "mode switching does not settle ({} events)",
-                            out.events.len()
-                        ),
-                    });
-                }
-            }
-        }
-        events::pin(drive, regime.mode, &mut s);
-        // Projection onto the vapour floor (the band keeps p above it up to rounding).
-        if s[lay.pa] < drive.p_min {
-            s[lay.pa] = drive.p_min;
-        }
-        if let Some(k) = lay.pb {
-            s[k] = s[k].max(drive.p_min);
-        }
+/// The next stop point after `reached` (points up to it count as passed; `bp` moves on to
+/// it), or `t_end` when it comes first.
+fn next_limit(bps: &[f64], bp: &mut usize, reached: f64, t_end: f64) -> f64 {
+    while *bp < bps.len() && bps[*bp] <= reached {
+        *bp += 1;
     }
-    // Rows not yet recorded can only lie within `near` of the end: the state is final there.
-    while next_out < n_out {
-        record(&mut out, t_s[next_out], &s, regime.mode);
-        next_out += 1;
+    if *bp < bps.len() {
+        bps[*bp].min(t_end)
+    } else {
+        t_end
     }
-    out.stats = stepper.stats;
-    Ok(out)
+}
+
+/// Refuses a run whose mode switching does not settle: too many events, or more than 20 at
+/// one instant (a chattering contact).
+fn check_settles(n_events: usize, same_time_events: usize, t: f64) -> Result<(), SimError> {
+    if n_events > MAX_EVENTS || same_time_events > 20 {
+        return Err(SimError::Integration {
+            t_s: t,
+            reason: format!("mode switching does not settle ({n_events} events)"),
+        });
+    }
+    Ok(())
+}
+
+/// `t_limit`, or the next row after `reached` (rows up to `reached` count as passed) when it
+/// comes first; `row` moves on to that row.
+fn next_row_limit(t_s: &[f64], row: &mut usize, reached: f64, t_limit: f64) -> f64 {
+    while *row < t_s.len() && t_s[*row] <= reached {
+        *row += 1;
+    }
+    if *row < t_s.len() {
+        t_limit.min(t_s[*row])
+    } else {
+        t_limit
+    }
+}
+
+/// A failed step as the simulation's error, naming the mode.
+fn step_error(e: StepError, mode: Mode) -> SimError {
+    match e {
+        StepError::StepTooSmall { t, h } => SimError::Integration {
+            t_s: t,
+            reason: format!("step size {h:e} s below the minimum (mode {})", mode.name()),
+        },
+        StepError::NonFinite { t } => SimError::Integration {
+            t_s: t,
+            reason: format!("non-finite right-hand side (mode {})", mode.name()),
+        },
+    }
+}
+
+/// Pins the resting modes' states and projects onto the vapour floor (the band keeps `p`
+/// above it up to rounding); `true` when `p_A` was lifted onto the floor.
+fn pin_and_floor(drive: &Drive, mode: Mode, s: &mut crate::integrate::Vector) -> bool {
+    events::pin(drive, mode, s);
+    let lay = drive.lay;
+    let floored = s[lay.pa] < drive.p_min;
+    if floored {
+        s[lay.pa] = drive.p_min;
+    }
+    if let Some(k) = lay.pb {
+        s[k] = s[k].max(drive.p_min);
+    }
+    floored
 }

@@ -48,7 +48,7 @@ pub(crate) struct Regime {
 
 /// Where each state lives in the state vector; extension states exist only when their effect
 /// is active.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Layout {
     /// Coil current (voltage input only).
     pub i: Option<usize>,

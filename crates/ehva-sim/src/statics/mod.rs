@@ -26,7 +26,8 @@
 //! Files by job: `validate.rs` checks the run, the effects and the parameters; `signal.rs`
 //! holds the signal-chain effects along the sample order (`hysteresis`, `sensor_lag`);
 //! `stand.rs` solves one row's steady state, with the node pressures of `node.rs` and the
-//! crate's one root finder ([`crate::roots`]).
+//! crate's one root finder ([`crate::roots`]); `sens.rs` differentiates the rows and the
+//! signal chain ([`simulate_static_with_sensitivities`]).
 
 use crate::effects::{Effect, EffectSet};
 use crate::params::Params;
@@ -34,10 +35,12 @@ use crate::servovalve::steady_current;
 use crate::{Input, ServovalveModel, SimError};
 
 mod node;
+mod sens;
 mod signal;
 mod stand;
 mod validate;
 
+pub use sens::{simulate_static_with_sensitivities, static_sensitivities};
 pub use signal::{first_order_lag, play_operator};
 use stand::Stand;
 use validate::{validate_effects, validate_params, validate_run};
@@ -201,11 +204,7 @@ pub fn simulate_static(
     let mut pb = Vec::with_capacity(if stand.four_way { n } else { 0 });
     let mut pv = Vec::with_capacity(n);
     for (k, &i_a) in i_spool.iter().enumerate() {
-        let (p_s, dp) = match (run.test, run.dp_pa) {
-            (StaticTest::PressureFlow, Some(d)) => (run.supply_pressure_pa, d[k]),
-            (_, Some(d)) => (run.tank_pressure_pa + d[k], 0.0),
-            (_, None) => (run.supply_pressure_pa, 0.0),
-        };
+        let (p_s, dp) = row_conditions(run, k);
         let r = stand.row(i_a, p_s, dp);
         y.push(r.y);
         x_m.push(r.x);
@@ -235,6 +234,15 @@ pub fn simulate_static(
         ps_valve_pa: pv,
         i_spool_a: i_spool,
     })
+}
+
+/// The pump pressure and the valve drop (`pressure_flow`) of row `k` of a validated run.
+fn row_conditions(run: &StaticRun, k: usize) -> (f64, f64) {
+    match (run.test, run.dp_pa) {
+        (StaticTest::PressureFlow, Some(d)) => (run.supply_pressure_pa, d[k]),
+        (_, Some(d)) => (run.tank_pressure_pa + d[k], 0.0),
+        (_, None) => (run.supply_pressure_pa, 0.0),
+    }
 }
 
 #[cfg(test)]

@@ -13,6 +13,40 @@ pub(super) struct Bal {
     pub(super) gout: f64,
 }
 
+/// Where [`balance`] ends without a root: the balance's sign at the bracket ends decides.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum End {
+    /// Every edge of the node closed: the pressure is undefined, the midpoint is returned.
+    Mid,
+    /// The outflow wins even at the bottom of the bracket: the node sits at `lo`.
+    Lo,
+    /// The inflow wins even at the top of the bracket: the node sits at `hi`.
+    Hi,
+}
+
+/// The [`End`] of a node from its net inflows `rl`, `rh` at the bracket ends; `None`: an
+/// interior root.
+pub(super) fn end(rl: f64, rh: f64) -> Option<End> {
+    if rl <= 0.0 && rh >= 0.0 {
+        Some(End::Mid)
+    } else if rl <= 0.0 {
+        Some(End::Lo)
+    } else if rh >= 0.0 {
+        Some(End::Hi)
+    } else {
+        None
+    }
+}
+
+/// The [`End`] of [`balance`] on `[lo, hi]` (`None`: an interior root); `net` = the node's
+/// inflow minus outflow at a pressure, as [`Bal`]'s.
+pub(super) fn classify(net: impl Fn(f64) -> f64, lo: f64, hi: f64) -> Option<End> {
+    if hi <= lo || hi.is_nan() || lo.is_nan() {
+        return Some(End::Lo);
+    }
+    end(net(lo), net(hi))
+}
+
 /// The node pressure in `[lo, hi]` at which inflow equals outflow. `qin - qout` is monotone
 /// decreasing and non-negative at `lo`, non-positive at `hi`.
 ///
@@ -27,15 +61,11 @@ pub(super) fn balance(f: impl Fn(f64) -> Bal, lo: f64, hi: f64) -> f64 {
     }
     let h_of = |b: &Bal| b.qout * b.qout.abs() - b.qin * b.qin.abs();
     let (fl, fh) = (f(lo), f(hi));
-    let (rl, rh) = (fl.qin - fl.qout, fh.qin - fh.qout);
-    if rl <= 0.0 && rh >= 0.0 {
-        return 0.5 * (lo + hi);
-    }
-    if rl <= 0.0 {
-        return lo;
-    }
-    if rh >= 0.0 {
-        return hi;
+    match end(fl.qin - fl.qout, fh.qin - fh.qout) {
+        Some(End::Mid) => return 0.5 * (lo + hi),
+        Some(End::Lo) => return lo,
+        Some(End::Hi) => return hi,
+        None => {}
     }
     let (mut a, mut b) = (lo, hi); // h(a) < 0 < h(b)
     let (hl, hh) = (h_of(&fl), h_of(&fh));

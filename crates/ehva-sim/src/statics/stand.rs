@@ -23,16 +23,16 @@ fn on_residual(tol_f: f64) -> Illinois {
 /// Per-run constants. Effect parameters are zero when their effect is off, so an effect at its
 /// null runs exactly the baseline arithmetic.
 pub(super) struct Stand<'a> {
-    p: &'a Params,
+    pub(super) p: &'a Params,
     model: ServovalveModel,
     law: EdgeLaw,
     test: StaticTest,
     pub(super) four_way: bool,
-    p_t: f64,
+    pub(super) p_t: f64,
     /// `flow_force` kappa [1/Pa] (MODEL.md 4.2); 0 = off.
     kappa: f64,
     /// `supply_line_loss` R_q [Pa s^2/m^6]; 0 = off.
-    r_q: f64,
+    pub(super) r_q: f64,
     /// `pilot_flow` G_p [m^3/(s Pa^0.5)]; 0 = off.
     g_p: f64,
     /// The flow-force drop depends on the solved port pressures (blocked ports).
@@ -41,15 +41,37 @@ pub(super) struct Stand<'a> {
 
 /// The state of the stand at a given opening and supply pressure at the valve.
 #[derive(Debug, Clone, Copy)]
-struct Point {
+pub(super) struct Point {
     pa: f64,
     pb: f64,
     /// Measured channel before the sensor.
-    y: f64,
+    pub(super) y: f64,
     /// Flow drawn from the supply line (edges fed from P plus pilot).
-    q_s: f64,
+    pub(super) q_s: f64,
     /// Drop across the open path that loads the spool (MODEL.md 4.2 `flow_force`).
-    dpv: f64,
+    pub(super) dpv: f64,
+}
+
+/// The equation of one port pressure at a given opening and supply pressure at the valve.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum PortEq {
+    /// Set by the test (a port joined to a rail, or held at the measured valve drop).
+    Given(f64),
+    /// A blocked port fed by an inlet edge from the supply and drained by a return edge to
+    /// tank: `Q_in = Q_out` on `[p_T, p_Sv]`.
+    Port {
+        k_in: f64,
+        s_in: f64,
+        k_out: f64,
+        s_out: f64,
+    },
+    /// Port A of the 4-way valve with B at `p_A - pl`: the summed balance of both ports;
+    /// `s` = the openings of PA, AT, PB, BT.
+    Joined { s: (f64, f64, f64, f64), pl: f64 },
+    /// Port B at `p_A - pl`.
+    Follows { pl: f64 },
+    /// No such port (B of the 3-way valve, plugged).
+    Absent,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -90,7 +112,7 @@ impl<'a> Stand<'a> {
 
     /// Spool target for a drop `dpv` across the open path (MODEL.md 1.2 / 1.3 / 4.2).
     #[inline]
-    fn spool(&self, i_a: f64, dpv: f64) -> f64 {
+    pub(super) fn spool(&self, i_a: f64, dpv: f64) -> f64 {
         steady_spool(self.p, self.model, i_a, dpv, self.kappa)
     }
 
@@ -208,179 +230,223 @@ impl<'a> Stand<'a> {
         (clamp(x), st)
     }
 
-    /// Pressures and flows of the stand at opening `x` (clamped) and supply `pv` at the valve.
+    /// Pressures and flows of the stand at opening `x` (clamped) and supply `pv` at the valve:
+    /// the port pressures solve their node equations ([`Stand::port_equations`]), then the
+    /// flows follow ([`Stand::point_at`]).
     fn point(&self, x: f64, pv: f64, dp: f64, sgn: f64) -> Point {
+        let [ea, eb] = self.port_equations(x, pv, dp, sgn);
+        let pa = self.solve_port(&ea, pv, f64::NAN);
+        let pb = self.solve_port(&eb, pv, pa);
+        self.point_at(x, pv, dp, sgn, pa, pb)
+    }
+
+    /// The equations of the port pressures (A, B) at opening `x` and supply `pv` at the valve.
+    pub(super) fn port_equations(&self, x: f64, pv: f64, dp: f64, sgn: f64) -> [PortEq; 2] {
         let (p, pt) = (self.p, self.p_t);
-        // pilot_flow (MODEL.md 4.2): Q_p = G_p sqrt(p_Sv - p_T) drawn by the pilot stage
-        let pilot = self.g_p * (pv - pt).max(0.0).sqrt();
         if !self.four_way {
-            return self.point_three_way(x, pv, dp, sgn, pilot);
+            // MODEL.md 2, 3-way: s_PA = x - x0S, s_AT = -x - x0T; port B plugged.
+            let (s_pa, s_at) = (x - p.x0S, -x - p.x0T);
+            let a = match self.test {
+                StaticTest::NoLoadFlow {
+                    edge: Some(Edge3::AT),
+                } => PortEq::Given(pv),
+                StaticTest::NoLoadFlow { .. } => PortEq::Given(pt),
+                StaticTest::PressureFlow => {
+                    PortEq::Given(if sgn >= 0.0 { pv - dp } else { pt + dp })
+                }
+                // internal_leakage (blocked_load_pressure is refused for 3-way): A blocked.
+                _ => PortEq::Port {
+                    k_in: p.K_QS,
+                    s_in: s_pa,
+                    k_out: p.K_QT,
+                    s_out: s_at,
+                },
+            };
+            return [a, PortEq::Absent];
         }
         // MODEL.md 2, 4-way openings.
         let s = (x - p.x_PA, -x - p.x_AT, -x - p.x_PB, x - p.x_BT);
         match self.test {
+            // Load p_L = p_A - p_B: 0 with A and B joined; from the valve drop in pressure_flow.
             StaticTest::NoLoadFlow { .. } | StaticTest::PressureFlow => {
-                self.joined_ports(s, pv, dp, sgn, pilot)
+                let pl = match self.test {
+                    StaticTest::PressureFlow => sgn * (pv - pt - dp),
+                    _ => 0.0,
+                };
+                [PortEq::Joined { s, pl }, PortEq::Follows { pl }]
             }
-            _ => self.blocked_ports(s, pv, sgn, pilot),
+            // Q_L = 0: Q_PA = Q_AT and Q_PB = Q_BT, two independent roots.
+            _ => [
+                PortEq::Port {
+                    k_in: p.K_PA,
+                    s_in: s.0,
+                    k_out: p.K_AT,
+                    s_out: s.1,
+                },
+                PortEq::Port {
+                    k_in: p.K_PB,
+                    s_in: s.2,
+                    k_out: p.K_BT,
+                    s_out: s.3,
+                },
+            ],
         }
     }
 
-    /// [`Stand::point`] of the 3-way valve (port B plugged).
-    fn point_three_way(&self, x: f64, pv: f64, dp: f64, sgn: f64, pilot: f64) -> Point {
+    /// The bracket of a node equation's pressure at supply `pv` (`None`: not a node).
+    pub(super) fn bracket(&self, eq: &PortEq, pv: f64) -> Option<(f64, f64)> {
+        let pt = self.p_t;
+        match *eq {
+            PortEq::Port { .. } => Some((pt, pv)),
+            PortEq::Joined { pl, .. } => Some(((pt + pl).min(pt), (pv + pl).max(pv))),
+            _ => None,
+        }
+    }
+
+    /// The flow balance of a node equation at trial pressure `pp` (port A's for joined ports).
+    #[inline]
+    pub(super) fn bal(&self, eq: &PortEq, pv: f64, pp: f64) -> Bal {
+        let (qin, qout) = self.node_flows(eq, pv, pp, EdgeLaw::flow);
+        let (gin, gout) = self.node_flows(eq, pv, pp, EdgeLaw::conductance);
+        Bal {
+            qin,
+            gin,
+            qout,
+            gout,
+        }
+    }
+
+    /// The inflow and outflow of a node equation at trial pressure `pp`, edge by edge through
+    /// `edge` (the edge law's flow, or its conductance `d/dp_hi`); zero for a port that is no
+    /// node.
+    #[inline]
+    pub(super) fn node_flows(
+        &self,
+        eq: &PortEq,
+        pv: f64,
+        pp: f64,
+        edge: impl Fn(&EdgeLaw, f64, f64, f64, f64) -> f64,
+    ) -> (f64, f64) {
         let (p, law, pt) = (self.p, &self.law, self.p_t);
-        // MODEL.md 2, 3-way: s_PA = x - x0S, s_AT = -x - x0T.
-        let (s_pa, s_at) = (x - p.x0S, -x - p.x0T);
-        let q_pa = |pa: f64| law.flow(p.K_QS, s_pa, pv, pa);
-        let q_at = |pa: f64| law.flow(p.K_QT, s_at, pa, pt);
-        match self.test {
-            StaticTest::NoLoadFlow {
-                edge: Some(Edge3::AT),
+        match *eq {
+            PortEq::Joined {
+                s: (s_pa, s_at, s_pb, s_bt),
+                pl,
             } => {
-                let q = q_at(pv);
-                Point {
-                    pa: pv,
-                    pb: f64::NAN,
-                    y: q,
-                    q_s: q + pilot,
-                    dpv: pv - pt,
-                }
+                let (pa, pb) = (pp, pp - pl);
+                (
+                    edge(law, p.K_PA, s_pa, pv, pa) + edge(law, p.K_PB, s_pb, pv, pb),
+                    edge(law, p.K_AT, s_at, pa, pt) + edge(law, p.K_BT, s_bt, pb, pt),
+                )
             }
-            StaticTest::NoLoadFlow { .. } => {
-                let q = q_pa(pt);
-                Point {
-                    pa: pt,
-                    pb: f64::NAN,
-                    y: q,
-                    q_s: q + pilot,
-                    dpv: pv - pt,
-                }
-            }
-            StaticTest::PressureFlow => {
-                let pa = if sgn >= 0.0 { pv - dp } else { pt + dp };
-                let q_in = q_pa(pa);
+            // A blocked port fed by an inlet edge from `pv` and drained by a return edge to `p_T`.
+            PortEq::Port {
+                k_in,
+                s_in,
+                k_out,
+                s_out,
+            } => (
+                edge(law, k_in, s_in, pv, pp),
+                edge(law, k_out, s_out, pp, pt),
+            ),
+            _ => (0.0, 0.0),
+        }
+    }
+
+    /// The pressure a port equation gives (`pa`: port A's, for a port that follows it).
+    fn solve_port(&self, eq: &PortEq, pv: f64, pa: f64) -> f64 {
+        match (*eq, self.bracket(eq, pv)) {
+            (_, Some((lo, hi))) => balance(|pp| self.bal(eq, pv, pp), lo, hi),
+            (PortEq::Given(v), _) => v,
+            (PortEq::Follows { pl }, _) => pa - pl,
+            _ => f64::NAN,
+        }
+    }
+
+    /// Flows of the stand at opening `x` (clamped), supply `pv` at the valve and port
+    /// pressures `pa`, `pb` (`pb` unused on a 3-way valve).
+    pub(super) fn point_at(&self, x: f64, pv: f64, dp: f64, sgn: f64, pa: f64, pb: f64) -> Point {
+        let (p, law, pt) = (self.p, &self.law, self.p_t);
+        // pilot_flow (MODEL.md 4.2): Q_p = G_p sqrt(p_Sv - p_T) drawn by the pilot stage
+        let pilot = self.g_p * (pv - pt).max(0.0).sqrt();
+        if !self.four_way {
+            return self.point_three_way(x, pv, dp, sgn, pilot, pa);
+        }
+        let (s_pa, s_at, s_pb, s_bt) = (x - p.x_PA, -x - p.x_AT, -x - p.x_PB, x - p.x_BT);
+        let (q_pa, q_pb) = (
+            law.flow(p.K_PA, s_pa, pv, pa),
+            law.flow(p.K_PB, s_pb, pv, pb),
+        );
+        let q_s = q_pa + q_pb + pilot;
+        match self.test {
+            StaticTest::NoLoadFlow { .. } | StaticTest::PressureFlow => {
+                let q_at = law.flow(p.K_AT, s_at, pa, pt);
+                let q_bt = law.flow(p.K_BT, s_bt, pb, pt);
+                // Q_L = Q_PA - Q_AT = Q_BT - Q_PB: both sides, averaged at the solved pressure.
+                let q_l = 0.5 * ((q_pa - q_at) + (q_bt - q_pb));
+                let dpv = match self.test {
+                    StaticTest::PressureFlow => dp,
+                    _ => pv - pt,
+                };
                 Point {
                     pa,
-                    pb: f64::NAN,
-                    y: q_in - q_at(pa),
-                    q_s: q_in + pilot,
-                    dpv: dp,
-                }
-            }
-            // internal_leakage (blocked_load_pressure is refused for 3-way): A blocked.
-            _ => {
-                let pa = self.blocked_port(p.K_QS, s_pa, p.K_QT, s_at, pv);
-                let dpv = if sgn >= 0.0 { pv - pa } else { pa - pt };
-                let q = q_at(pa);
-                Point {
-                    pa,
-                    pb: f64::NAN,
-                    y: q + pilot,
-                    q_s: q_pa(pa) + pilot,
+                    pb,
+                    y: q_l,
+                    q_s,
                     dpv,
                 }
             }
-        }
-    }
-
-    /// [`Stand::point`] of the 4-way valve with A and B joined (`no_load_flow`) or loaded by
-    /// the measured valve drop (`pressure_flow`); `s` = the openings of PA, AT, PB, BT.
-    fn joined_ports(
-        &self,
-        (s_pa, s_at, s_pb, s_bt): (f64, f64, f64, f64),
-        pv: f64,
-        dp: f64,
-        sgn: f64,
-        pilot: f64,
-    ) -> Point {
-        let (p, law, pt) = (self.p, &self.law, self.p_t);
-        // Load p_L = p_A - p_B: 0 with A and B joined; from the valve drop in pressure_flow.
-        let pl = match self.test {
-            StaticTest::PressureFlow => sgn * (pv - pt - dp),
-            _ => 0.0,
-        };
-        let (lo, hi) = ((pt + pl).min(pt), (pv + pl).max(pv));
-        let pa = balance(
-            |pa| {
-                let pb = pa - pl;
-                Bal {
-                    qin: law.flow(p.K_PA, s_pa, pv, pa) + law.flow(p.K_PB, s_pb, pv, pb),
-                    gin: law.conductance(p.K_PA, s_pa, pv, pa)
-                        + law.conductance(p.K_PB, s_pb, pv, pb),
-                    qout: law.flow(p.K_AT, s_at, pa, pt) + law.flow(p.K_BT, s_bt, pb, pt),
-                    gout: law.conductance(p.K_AT, s_at, pa, pt)
-                        + law.conductance(p.K_BT, s_bt, pb, pt),
+            // both ports blocked (`blocked_load_pressure`, `internal_leakage`)
+            _ => {
+                let pl = pa - pb;
+                let y = match self.test {
+                    StaticTest::BlockedLoadPressure => pl,
+                    _ => law.flow(p.K_AT, s_at, pa, pt) + law.flow(p.K_BT, s_bt, pb, pt) + pilot,
+                };
+                Point {
+                    pa,
+                    pb,
+                    y,
+                    q_s,
+                    dpv: pv - pt - sgn * pl,
                 }
-            },
-            lo,
-            hi,
-        );
-        let pb = pa - pl;
-        let (q_pa, q_at) = (
-            law.flow(p.K_PA, s_pa, pv, pa),
-            law.flow(p.K_AT, s_at, pa, pt),
-        );
-        let (q_pb, q_bt) = (
-            law.flow(p.K_PB, s_pb, pv, pb),
-            law.flow(p.K_BT, s_bt, pb, pt),
-        );
-        // Q_L = Q_PA - Q_AT = Q_BT - Q_PB: both sides, averaged at the solved pressure.
-        let q_l = 0.5 * ((q_pa - q_at) + (q_bt - q_pb));
-        let dpv = match self.test {
-            StaticTest::PressureFlow => dp,
-            _ => pv - pt,
-        };
-        Point {
-            pa,
-            pb,
-            y: q_l,
-            q_s: q_pa + q_pb + pilot,
-            dpv,
+            }
         }
     }
 
-    /// [`Stand::point`] of the 4-way valve with both ports blocked (`blocked_load_pressure`,
-    /// `internal_leakage`); `s` = the openings of PA, AT, PB, BT.
-    fn blocked_ports(
-        &self,
-        (s_pa, s_at, s_pb, s_bt): (f64, f64, f64, f64),
-        pv: f64,
-        sgn: f64,
-        pilot: f64,
-    ) -> Point {
+    /// [`Stand::point_at`] of the 3-way valve (port B plugged).
+    fn point_three_way(&self, x: f64, pv: f64, dp: f64, sgn: f64, pilot: f64, pa: f64) -> Point {
         let (p, law, pt) = (self.p, &self.law, self.p_t);
-        // Q_L = 0: Q_PA = Q_AT and Q_PB = Q_BT, two independent roots.
-        let pa = self.blocked_port(p.K_PA, s_pa, p.K_AT, s_at, pv);
-        let pb = self.blocked_port(p.K_PB, s_pb, p.K_BT, s_bt, pv);
-        let pl = pa - pb;
-        let q_s = law.flow(p.K_PA, s_pa, pv, pa) + law.flow(p.K_PB, s_pb, pv, pb) + pilot;
-        let y = match self.test {
-            StaticTest::BlockedLoadPressure => pl,
-            _ => law.flow(p.K_AT, s_at, pa, pt) + law.flow(p.K_BT, s_bt, pb, pt) + pilot,
+        let (s_pa, s_at) = (x - p.x0S, -x - p.x0T);
+        let q_pa = |pa: f64| law.flow(p.K_QS, s_pa, pv, pa);
+        let q_at = |pa: f64| law.flow(p.K_QT, s_at, pa, pt);
+        let (y, q_s, dpv) = match self.test {
+            StaticTest::NoLoadFlow {
+                edge: Some(Edge3::AT),
+            } => {
+                let q = q_at(pa);
+                (q, q + pilot, pv - pt)
+            }
+            StaticTest::NoLoadFlow { .. } => {
+                let q = q_pa(pa);
+                (q, q + pilot, pv - pt)
+            }
+            StaticTest::PressureFlow => {
+                let q_in = q_pa(pa);
+                (q_in - q_at(pa), q_in + pilot, dp)
+            }
+            _ => {
+                let dpv = if sgn >= 0.0 { pv - pa } else { pa - pt };
+                let q = q_at(pa);
+                (q + pilot, q_pa(pa) + pilot, dpv)
+            }
         };
         Point {
             pa,
-            pb,
+            pb: f64::NAN,
             y,
             q_s,
-            dpv: pv - pt - sgn * pl,
+            dpv,
         }
-    }
-
-    /// Pressure of a blocked port fed by an inlet edge from `pv` and drained by a return edge
-    /// to `p_T`: the root of `Q_in = Q_out` in `[p_T, pv]`.
-    #[inline]
-    fn blocked_port(&self, k_in: f64, s_in: f64, k_out: f64, s_out: f64, pv: f64) -> f64 {
-        let (law, pt) = (&self.law, self.p_t);
-        balance(
-            |pp| Bal {
-                qin: law.flow(k_in, s_in, pv, pp),
-                gin: law.conductance(k_in, s_in, pv, pp),
-                qout: law.flow(k_out, s_out, pp, pt),
-                gout: law.conductance(k_out, s_out, pp, pt),
-            },
-            pt,
-            pv,
-        )
     }
 }
