@@ -69,8 +69,9 @@ fn fit_progress_off_a_terminal_names_each_stage_once() {
         assert_opened_and_closed(name, lines);
     }
     let report = stdout(&o);
+    // (the report itself may say "LM iterations": its multi-start line counts them)
     assert!(
-        !report.contains("LM iterations") && !report.contains("fit: profile"),
+        !report.lines().any(|l| l.starts_with("fit: ")),
         "progress stays off stdout"
     );
 
