@@ -213,10 +213,8 @@ impl<'a> Context<'a> {
         let theta = set.free_values();
         let cols: Vec<usize> = (0..theta.len()).collect();
         let problem = self.data.problem(layout, effects, set);
-        match ehva_estimate::Problem::jacobian(&problem, &theta, r0, &cols) {
-            Some(Ok(c)) if c.len() == cols.len() && c.iter().all(|x| x.len() == r0.len()) => {
-                DMatrix::from_fn(r0.len(), c.len(), |i, j| c[j][i])
-            }
+        match ehva_estimate::problem::checked_jacobian(&problem, &theta, r0, &cols) {
+            Some(Ok(m)) => m,
             _ => self.jacobian(layout, effects, set, r0),
         }
     }

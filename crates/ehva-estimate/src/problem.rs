@@ -102,9 +102,9 @@ impl Residuals for Objective<'_> {
         Ok(())
     }
 
-    /// The problem's Jacobian in external values, chained to the internal coordinates
-    /// (`dr/dz_j = dr/dtheta_j dtheta_j/dz_j`, [`ParamSet::dexternal_dinternal`]); checked for
-    /// shape and finiteness.
+    /// The problem's Jacobian in external values ([`checked_jacobian`]), chained to the
+    /// internal coordinates (`dr/dz_j = dr/dtheta_j dtheta_j/dz_j`,
+    /// [`ParamSet::dexternal_dinternal`]).
     fn jacobian(
         &self,
         z: &[f64],
@@ -112,35 +112,55 @@ impl Residuals for Objective<'_> {
         cols: &[usize],
     ) -> Option<Result<DMatrix<f64>, EvalError>> {
         let theta = self.set.to_external(z);
-        let columns = match self.problem.jacobian(&theta, r0, cols)? {
-            Ok(c) => c,
+        let mut m = match checked_jacobian(self.problem, &theta, r0, cols)? {
+            Ok(m) => m,
             Err(e) => return Some(Err(e)),
         };
-        let n = self.problem.n_residuals();
-        if columns.len() != cols.len() {
-            return Some(Err(EvalError::Length {
-                expected: cols.len(),
-                got: columns.len(),
-            }));
-        }
         let dv = self.set.dexternal_dinternal(z);
-        let mut m = DMatrix::zeros(n, cols.len());
-        for (c, (col, &j)) in columns.iter().zip(cols).enumerate() {
-            if col.len() != n {
-                return Some(Err(EvalError::Length {
-                    expected: n,
-                    got: col.len(),
-                }));
-            }
-            if let Some(index) = col.iter().position(|x| !x.is_finite()) {
-                return Some(Err(EvalError::NonFinite { index }));
-            }
-            for (i, x) in col.iter().enumerate() {
-                m[(i, c)] = x * dv[j];
+        for (c, &j) in cols.iter().enumerate() {
+            for x in m.column_mut(c).iter_mut() {
+                *x *= dv[j];
             }
         }
         Some(Ok(m))
     }
+}
+
+/// The problem's own Jacobian ([`Problem::jacobian`]) at the external values `theta` as a
+/// matrix (residuals x `cols`), checked: a wrong number of columns or rows, or a non-finite
+/// entry, is an error (the callers then fall back to finite differences). `None`: the
+/// problem has none.
+pub fn checked_jacobian(
+    problem: &dyn Problem,
+    theta: &[f64],
+    r0: &[f64],
+    cols: &[usize],
+) -> Option<Result<DMatrix<f64>, EvalError>> {
+    let columns = match problem.jacobian(theta, r0, cols)? {
+        Ok(c) => c,
+        Err(e) => return Some(Err(e)),
+    };
+    let n = problem.n_residuals();
+    if columns.len() != cols.len() {
+        return Some(Err(EvalError::Length {
+            expected: cols.len(),
+            got: columns.len(),
+        }));
+    }
+    let mut m = DMatrix::zeros(n, cols.len());
+    for (c, col) in columns.iter().enumerate() {
+        if col.len() != n {
+            return Some(Err(EvalError::Length {
+                expected: n,
+                got: col.len(),
+            }));
+        }
+        if let Some(index) = col.iter().position(|x| !x.is_finite()) {
+            return Some(Err(EvalError::NonFinite { index }));
+        }
+        m.column_mut(c).copy_from_slice(col);
+    }
+    Some(Ok(m))
 }
 
 pub(crate) fn sum_sq(r: &[f64]) -> f64 {

@@ -55,7 +55,7 @@ fn sim(p: &Params, e: EffectSet, r: &StaticRun) -> StaticOutput {
 
 /// A plausible parameter set for the rated +-25 mA, 3000 psi valve of real-servovalve-5329,
 /// with small asymmetric laps.
-fn real_like() -> Params {
+pub(super) fn real_like() -> Params {
     Params {
         k_x: 0.01,
         x_max: 3.0e-4,

@@ -22,25 +22,14 @@ const FOUR_WAY_EDGES: [&str; 8] = [
 const THREE_WAY_EDGES: [&str; 4] = ["K_QS", "K_QT", "x0S", "x0T"];
 const SPOOL: [&str; 3] = ["k_x", "i_0", "x_max"];
 
-/// The real-like valve of the stand tests (rated +-25 mA, saturation at 30 mA), small
-/// asymmetric laps, and every effect parameter off its null (active only with its effect).
+/// The real-like valve of the stand tests (rated +-25 mA, saturation at 30 mA) with the 3-way
+/// edges, and every effect parameter off its null (active only with its effect).
 fn params() -> Params {
     Params {
-        k_x: 0.01,
-        x_max: 3.0e-4,
-        K_PA: 3.4e-4,
-        K_AT: 3.3e-4,
-        K_PB: 3.5e-4,
-        K_BT: 3.4e-4,
-        x_PA: 1.0e-6,
-        x_AT: -0.5e-6,
-        x_PB: 2.0e-6,
-        x_BT: 0.0,
         K_QS: 3.4e-4,
         K_QT: 3.2e-4,
         x0S: 1.5e-6,
         x0T: -1.0e-6,
-        i_0: 2.0e-4,
         c_r: 3.0e-6,
         p_c0: 1.0e5,
         kappa: 1.0e-8,
@@ -48,7 +37,7 @@ fn params() -> Params {
         h: 2.0e-4,
         tau_m: 0.05,
         G_p: 2.3e-9,
-        ..Params::default()
+        ..crate::statics::tests::real_like()
     }
 }
 
