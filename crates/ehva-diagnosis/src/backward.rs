@@ -274,10 +274,7 @@ pub(crate) fn eliminate(
         m.selected.retain(|(e, _)| *e != t.effect);
         m.effects.remove(t.effect);
         // polished as forward selection polishes a new model
-        m.fitted = match ctx.local_fit_with(layout, m.effects, &reduced.set, &ctx.lm) {
-            Ok(f) if f.cost < reduced.cost => f,
-            _ => reduced,
-        };
+        m.fitted = ctx.polish(layout, m.effects, reduced);
         m.heldout = t.heldout;
     }
     tests

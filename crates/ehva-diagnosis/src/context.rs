@@ -298,9 +298,8 @@ impl Context<'_> {
         let problem = self.data.problem(layout, effects, set);
         let lf = least_squares(&problem, set, lm)?;
         let fitted = set.with_free_values(&lf.values);
-        let r = self
-            .residuals(layout, effects, &fitted, &lf.values)
-            .map_err(FitError::JacobianAtOptimum)?;
+        // the run's own residuals at its optimum (the same simulation as a fresh evaluation)
+        let r = lf.residuals;
         Ok(Fitted {
             cost: r.iter().map(|x| x * x).sum(),
             set: fitted,
@@ -308,6 +307,15 @@ impl Context<'_> {
             converged: lf.converged,
             evaluations: lf.evaluations,
         })
+    }
+
+    /// The polish of a newly selected or reduced model: an LM run with the full tolerances
+    /// from its refit, kept when it lowers the cost.
+    pub fn polish(&self, layout: &Layout, effects: EffectSet, fitted: Fitted) -> Fitted {
+        match self.local_fit_with(layout, effects, &fitted.set, &self.lm) {
+            Ok(f) if f.cost < fitted.cost => f,
+            _ => fitted,
+        }
     }
 
     /// The estimation core's full fit (covariance, flags; profiles per the options).

@@ -282,13 +282,7 @@ impl Selection {
         let m = &mut self.model;
         m.selected.push((win.effect, level));
         m.effects.insert(win.effect);
-        m.fitted = match s
-            .ctx
-            .local_fit_with(&s.layout, m.effects, &win.fitted.set, &s.ctx.lm)
-        {
-            Ok(f) if f.cost < win.fitted.cost => f,
-            _ => win.fitted,
-        };
+        m.fitted = s.ctx.polish(&s.layout, m.effects, win.fitted);
         m.heldout = win.heldout;
     }
 

@@ -209,6 +209,8 @@ pub struct LocalFit {
     pub iterations: usize,
     pub evaluations: usize,
     pub status: lm::LmStatus,
+    /// The residuals at `values` (the run's last accepted evaluation).
+    pub residuals: Vec<f64>,
 }
 
 /// One bounded LM run from the parameter set's values.
@@ -232,6 +234,7 @@ pub fn least_squares(
         iterations: out.iterations,
         evaluations: out.evaluations,
         status: out.status,
+        residuals: out.r,
     })
 }
 

@@ -759,6 +759,40 @@ fn least_squares_local_fit() {
     assert_eq!(full.cost, lf.cost);
 }
 
+/// Two nearly collinear columns whose unconstrained optimum lies far beyond the upper bound
+/// of `a`: `r = [a + b - 10, a + 1.0001 b - 9.901]` (optimum `a = 1000, b = -990`).
+struct Collinear;
+
+impl Problem for Collinear {
+    fn n_residuals(&self) -> usize {
+        2
+    }
+    fn residuals(&self, th: &[f64], out: &mut [f64]) -> Result<(), EvalError> {
+        out[0] = th[0] + th[1] - 10.0;
+        out[1] = th[0] + 1.0001 * th[1] - 9.901;
+        Ok(())
+    }
+}
+
+#[test]
+fn a_bound_the_gauss_newton_step_pushes_against_is_held_not_crawled_along() {
+    // From a = 10 on its upper bound the gradient points into the box (a stays active), but
+    // the Gauss-Newton step asks a to move by +990, 400 times its cap: scaling the whole step
+    // down to that cap moved b by ~1e-2 per iteration, for hundreds of iterations.
+    let set = ParamSet::new(vec![
+        ParamSpec::bounded("a", 10.0, 0.0, 10.0),
+        ParamSpec::bounded("b", 0.0, -1e4, 1e4),
+    ])
+    .unwrap();
+    let lf = least_squares(&Collinear, &set, &LmOptions::default()).unwrap();
+    // with a = 10: r = [b, 0.099 + 1.0001 b]
+    let b_opt = -(1.0001 * 0.099) / (1.0 + 1.0001_f64.powi(2));
+    assert!(lf.converged, "{:?}", lf.status);
+    assert_eq!(lf.values[0], 10.0);
+    assert!((lf.values[1] - b_opt).abs() < 1e-9, "{:?}", lf.values);
+    assert!(lf.iterations <= 4, "{} iterations", lf.iterations);
+}
+
 #[test]
 fn stopping_early_is_flagged_and_the_profile_notices_the_lower_cost() {
     let mut rng = Rng::seed(19);

@@ -10,8 +10,11 @@
 //!   `rho` = actual / predicted reduction of `S`. The step is scaled down so that no
 //!   coordinate moves more than `max_step_fraction` of its box width per iteration.
 //! * Bounds: projected active-set steps. A coordinate at a bound whose gradient points out of
-//!   the box is held for the iteration; the others take the LM step, and the trial point is
-//!   projected onto the box. The predicted reduction is that of the projected step. So a
+//!   the box is held for the iteration, and so is one whose Gauss-Newton step points out of it
+//!   (with correlated columns the two can disagree, and the step cap would otherwise shrink
+//!   every other coordinate's step to a crawl); the others take the LM step, and the trial
+//!   point is projected onto the box. The predicted reduction is that of the projected step; a
+//!   trial it does not predict to lower the cost is rejected without an evaluation. So a
 //!   parameter that wants to leave the box ends *exactly* on its bound, where the fit reports
 //!   it. (A reflective or sine transform was rejected: it hides the bound from the covariance
 //!   and flattens the cost near it.)
@@ -23,8 +26,9 @@
 //!   `<= ftol`, and the undamped Gauss-Newton step of the same iteration would gain at most
 //!   `10 ftol` of the cost (`||U^T r||^2` over the retained singular directions: without this a
 //!   heavily damped crawl along a curved valley, each step gaining little, stops short of the
-//!   minimum); zero residual. Not converged: iteration limit, Jacobian failure, damping
-//!   overflow.
+//!   minimum); stalled: the last [`STALL_WINDOW`] accepted steps together gained less than
+//!   [`STALL_GAIN`] residual variances; zero residual. Not converged: iteration limit,
+//!   Jacobian failure, damping overflow.
 
 use crate::error::EvalError;
 use crate::fd::{self, FdOptions};
@@ -72,6 +76,9 @@ pub enum LmStatus {
     GradientTolerance,
     StepTolerance,
     CostTolerance,
+    /// The last [`STALL_WINDOW`] accepted steps together lowered the cost by less than
+    /// [`STALL_GAIN`] residual variances.
+    Stalled,
     ZeroResidual,
     MaxIterations,
     JacobianFailed,
@@ -85,6 +92,7 @@ impl LmStatus {
             LmStatus::GradientTolerance
                 | LmStatus::StepTolerance
                 | LmStatus::CostTolerance
+                | LmStatus::Stalled
                 | LmStatus::ZeroResidual
         )
     }
@@ -94,6 +102,7 @@ impl LmStatus {
             LmStatus::GradientTolerance => "converged: gradient below tolerance",
             LmStatus::StepTolerance => "converged: step below tolerance",
             LmStatus::CostTolerance => "converged: cost reduction below tolerance",
+            LmStatus::Stalled => "converged: cost stalled below the residual variance's resolution",
             LmStatus::ZeroResidual => "converged: zero residual",
             LmStatus::MaxIterations => "not converged: iteration limit",
             LmStatus::JacobianFailed => "not converged: Jacobian evaluation failed",
@@ -112,6 +121,16 @@ pub(crate) struct LmOutcome {
     pub evaluations: usize,
     pub status: LmStatus,
 }
+
+/// Accepted steps over which a crawl is measured ([`LmStatus::Stalled`]).
+pub const STALL_WINDOW: usize = 10;
+/// A run whose last [`STALL_WINDOW`] accepted steps together lowered the cost by less than this
+/// many residual variances `s^2 = cost / (n - p)` has stalled: the cost it could still lose
+/// at that rate moves the estimates by about `sqrt(1e-4) = 0.01` standard errors
+/// (`delta cost / s^2 = delta chi^2`). Without it a run along an ill-conditioned or kinked
+/// valley (the real servovalve's laminar edge) crawls to the iteration limit at 1e-10 of the
+/// cost per step, where the relative cost tolerance (`ftol = 1e-12` by default) never stops it.
+pub const STALL_GAIN: f64 = 1e-4;
 
 const LAMBDA_MIN: f64 = 1e-16;
 const LAMBDA_MAX: f64 = 1e16;
@@ -202,6 +221,8 @@ struct Run<'a> {
     nu: f64,
     /// Residuals at the trial point.
     rt: Vec<f64>,
+    /// The cost before each accepted step, the latest [`STALL_WINDOW`].
+    accepted: std::collections::VecDeque<f64>,
 }
 
 /// The linear model of one iteration: the Jacobian, the coordinates that take the step, and
@@ -221,6 +242,34 @@ struct Linear {
     /// Largest move per coordinate.
     caps: Vec<f64>,
     xnorm: f64,
+}
+
+/// The scaled Jacobian's SVD on the active coordinates.
+struct Decomposed {
+    /// The coordinates' Marquardt scales.
+    d: Vec<f64>,
+    s: DVector<f64>,
+    vt: DMatrix<f64>,
+    /// `U^T r`.
+    utr: DVector<f64>,
+}
+
+impl Decomposed {
+    /// The undamped (Gauss-Newton) step per active coordinate, unscaled; singular values
+    /// below `1e-12` of the largest are left out.
+    fn gauss_newton(&self) -> Vec<f64> {
+        let (s, utr) = (&self.s, &self.utr);
+        let smax = s.iter().cloned().fold(0.0, f64::max);
+        let w = DVector::from_fn(s.len(), |i, _| {
+            if s[i] > 1e-12 * smax {
+                utr[i] / s[i]
+            } else {
+                0.0
+            }
+        });
+        let step = -(self.vt.tr_mul(&w));
+        (0..self.d.len()).map(|a| step[a] / self.d[a]).collect()
+    }
 }
 
 /// A projected trial step.
@@ -268,6 +317,7 @@ impl<'a> Run<'a> {
             lambda: opts.lambda_init.max(LAMBDA_MIN),
             nu: 2.0,
             rt: vec![0.0; n],
+            accepted: std::collections::VecDeque::with_capacity(STALL_WINDOW + 1),
         })
     }
 
@@ -303,10 +353,10 @@ impl<'a> Run<'a> {
     }
 
     /// The linear model at the current point: updates the scaling, applies the active set
-    /// and the gradient test (`Err` = the run stops), and decomposes the scaled Jacobian.
+    /// and the gradient test (`Err` = the run stops), and decomposes the scaled Jacobian
+    /// ([`Run::decompose_active`]).
     fn linearise(&mut self, jm: DMatrix<f64>) -> Result<Linear, LmStatus> {
         let (space, opts, z, cols) = (self.space, self.opts, &self.z, &self.cols);
-        let n = self.r.len();
         let k = cols.len();
         let cn: Vec<f64> = (0..k).map(|c| jm.column(c).norm()).collect();
         for c in 0..k {
@@ -337,25 +387,10 @@ impl<'a> Run<'a> {
         if act.is_empty() || gcos <= opts.gtol {
             return Err(LmStatus::GradientTolerance);
         }
-        let d: Vec<f64> = act
-            .iter()
-            .map(|&c| {
-                let dj = self.diag[cols[c]];
-                if dj > 0.0 {
-                    dj
-                } else {
-                    1.0
-                }
-            })
-            .collect();
-        let js = DMatrix::from_fn(n, act.len(), |i, a| jm[(i, act[a])] / d[a]);
-        let svd = js.svd(true, true);
-        let (u, vt) = match (svd.u, svd.v_t) {
-            (Some(u), Some(vt)) => (u, vt),
-            _ => return Err(LmStatus::JacobianFailed),
+        let (act, dec) = self.decompose_active(&jm, &rv, act);
+        let Some(Decomposed { d, s, vt, utr }) = dec else {
+            return Err(LmStatus::JacobianFailed);
         };
-        let s = svd.singular_values;
-        let utr = u.tr_mul(&rv);
         let smax = s.iter().cloned().fold(0.0, f64::max);
         let gn_gain: f64 = (0..s.len())
             .filter(|&i| s[i] > 1e-12 * smax)
@@ -391,6 +426,66 @@ impl<'a> Run<'a> {
             gn_gain,
             caps,
             xnorm,
+        })
+    }
+
+    /// The SVD of the scaled Jacobian on the active coordinates `act` (indices into `cols`),
+    /// less those at a bound that the Gauss-Newton step pushes out of the box: the gradient
+    /// test keeps a coordinate whose descent points inwards, but with correlated columns the
+    /// Gauss-Newton step can still point out, and the cap on the step's largest move would
+    /// then shrink every other coordinate's step to a crawl (each trial projected back onto
+    /// the bound). Such coordinates are held for the iteration, one decomposition at a time.
+    fn decompose_active(
+        &self,
+        jm: &DMatrix<f64>,
+        rv: &DVector<f64>,
+        mut act: Vec<usize>,
+    ) -> (Vec<usize>, Option<Decomposed>) {
+        loop {
+            let Some(dec) = self.decompose(jm, rv, &act) else {
+                return (act, None);
+            };
+            let gn = dec.gauss_newton();
+            let (z, lo, hi) = (&self.z, &self.space.lo, &self.space.hi);
+            let pushed: Vec<usize> = act
+                .iter()
+                .zip(&gn)
+                .filter(|(&c, &dz)| {
+                    let j = self.cols[c];
+                    (z[j] <= lo[j] && dz < 0.0) || (z[j] >= hi[j] && dz > 0.0)
+                })
+                .map(|(&c, _)| c)
+                .collect();
+            if pushed.is_empty() || pushed.len() == act.len() {
+                return (act, Some(dec));
+            }
+            act.retain(|c| !pushed.contains(c));
+        }
+    }
+
+    /// The SVD of the Jacobian's columns `act` scaled by their Marquardt scales.
+    fn decompose(&self, jm: &DMatrix<f64>, rv: &DVector<f64>, act: &[usize]) -> Option<Decomposed> {
+        let cols = &self.cols;
+        let d: Vec<f64> = act
+            .iter()
+            .map(|&c| {
+                let dj = self.diag[cols[c]];
+                if dj > 0.0 {
+                    dj
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let js = DMatrix::from_fn(jm.nrows(), act.len(), |i, a| jm[(i, act[a])] / d[a]);
+        let svd = js.svd(true, true);
+        let (u, vt) = (svd.u?, svd.v_t?);
+        let utr = u.tr_mul(rv);
+        Some(Decomposed {
+            d,
+            s: svd.singular_values,
+            vt,
+            utr,
         })
     }
 
@@ -437,16 +532,16 @@ impl<'a> Run<'a> {
         let opts = self.opts;
         loop {
             let trial = self.trial(lin);
-            self.evaluations += 1;
-            if self.obj.eval(&trial.z, &mut self.rt).is_ok() {
-                let cost_t = sum_sq(&self.rt);
-                let rho = if trial.pred > 0.0 {
-                    (self.cost - cost_t) / trial.pred
-                } else {
-                    -1.0
-                };
-                if rho > 1e-4 && cost_t < self.cost {
-                    return self.accept(trial, cost_t, rho, lin);
+            // A step the linear model says does not lower the cost (the box projection can make
+            // one) could only be rejected: it is, without a simulation.
+            if trial.pred > 0.0 {
+                self.evaluations += 1;
+                if self.obj.eval(&trial.z, &mut self.rt).is_ok() {
+                    let cost_t = sum_sq(&self.rt);
+                    let rho = (self.cost - cost_t) / trial.pred;
+                    if rho > 1e-4 && cost_t < self.cost {
+                        return self.accept(trial, cost_t, rho, lin);
+                    }
                 }
             }
             self.lambda *= self.nu;
@@ -481,6 +576,71 @@ impl<'a> Run<'a> {
         if trial.pnorm <= opts.xtol * (lin.xnorm + opts.xtol) {
             return Some(LmStatus::StepTolerance);
         }
-        None
+        self.stalled(cost_old).then_some(LmStatus::Stalled)
+    }
+
+    /// Records the cost before an accepted step; whether the window's steps have stalled.
+    fn stalled(&mut self, cost_before: f64) -> bool {
+        self.accepted.push_back(cost_before);
+        if self.accepted.len() > STALL_WINDOW {
+            self.accepted.pop_front();
+        }
+        let dof = self.r.len().saturating_sub(self.cols.len()).max(1) as f64;
+        let s2 = self.cost / dof;
+        self.accepted.len() == STALL_WINDOW
+            && self
+                .accepted
+                .front()
+                .is_some_and(|c0| c0 - self.cost < STALL_GAIN * s2)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `n` residuals of one coordinate, constant (only the bookkeeping of a run is tested).
+    struct Flat(usize);
+
+    impl Residuals for Flat {
+        fn n_res(&self) -> usize {
+            self.0
+        }
+        fn eval(&self, _z: &[f64], out: &mut [f64]) -> Result<(), EvalError> {
+            out.fill(1.0);
+            Ok(())
+        }
+    }
+
+    /// Feeds `steps` accepted steps, each lowering the cost by `gain` residual variances;
+    /// whether the run has stalled after each.
+    fn stall_after(gain: f64, steps: usize) -> Vec<bool> {
+        let obj = Flat(1001);
+        let space = Space {
+            lo: vec![f64::NEG_INFINITY],
+            hi: vec![f64::INFINITY],
+            typ: vec![1.0],
+            log: vec![false],
+        };
+        let opts = LmOptions::default();
+        let mut run = Run::start(&obj, &space, &[0.0], None, &[false], &opts).unwrap();
+        // s^2 = cost / (n - p) = 1
+        run.cost = 1000.0;
+        (0..steps)
+            .map(|_| {
+                let before = run.cost;
+                run.cost -= gain;
+                run.stalled(before)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_crawl_stalls_after_the_window_and_a_descent_does_not() {
+        let crawl = stall_after(0.1 * STALL_GAIN / STALL_WINDOW as f64, STALL_WINDOW + 2);
+        assert!(crawl[..STALL_WINDOW - 1].iter().all(|s| !s), "{crawl:?}");
+        assert!(crawl[STALL_WINDOW - 1..].iter().all(|s| *s), "{crawl:?}");
+        let descent = stall_after(2.0 * STALL_GAIN / STALL_WINDOW as f64, 3 * STALL_WINDOW);
+        assert!(descent.iter().all(|s| !s), "{descent:?}");
     }
 }

@@ -34,7 +34,7 @@
 //!
 //! # Forward sensitivities
 //! [`Rodas4::keep_factor`] keeps the LU factorisation and the stage points of every accepted
-//! step ([`Factor`]), and [`Factor::tangent`] takes the same step for a sensitivity with them
+//! step ([`Factor`]), and [`Factor::tangents`] takes the same step for a sensitivity with them
 //! (the staggered direct method; see [`Factor`]). The nominal stages are the same code
 //! (`stages` with the right-hand side as a closure), so the nominal arithmetic does not change.
 
@@ -140,7 +140,7 @@ impl Step {
 /// `f(t_i, Y_i)` there (stage 1: the step's start and `f0`).
 ///
 /// # The staggered tangent step
-/// A sensitivity `s = dy/dtheta` obeys `s' = f_y s + f_theta`. [`Factor::tangent`] runs the
+/// A sensitivity `s = dy/dtheta` obeys `s' = f_y s + f_theta`. [`Factor::tangents`] runs the
 /// RODAS4 recurrences of the accepted step on it with the *same* factorisation (no new LU):
 /// stage `i` needs `f_y(t_i, Y_i) S_i + f_theta(t_i, Y_i)` at the tangent stage point
 /// `S_i = s + sum_j a_ij sigma_j`, which one right-hand side of the perturbed system gives,
@@ -180,56 +180,99 @@ impl Default for Factor {
     }
 }
 
+/// One direction of a batched tangent step ([`Factor::tangents`]): the system built at
+/// `theta + eps` in that direction, the increment `eps`, and the sensitivity `s0` at the
+/// step's start.
+pub struct TangentDir<'a, S> {
+    pub sys: &'a S,
+    pub eps: f64,
+    pub s0: &'a Vector,
+}
+
 impl Factor {
-    /// The tangent step from `s0` (the sensitivity at the step's start) with the perturbed
-    /// system `sys_p` (the system at `theta + eps` in the direction of `s0`), as a dense
-    /// output over the step (`y0 = s0`, `y1` = the sensitivity at its end). 6 right-hand
-    /// sides of `sys_p` (7 with an explicit time dependence) and 6 solves.
-    pub fn tangent<S: System>(&self, sys_p: &S, eps: f64, s0: &Vector) -> Step {
+    /// The tangent steps of every direction in `dirs`, as dense outputs over the step
+    /// (`y0 = s0`, `y1` = the sensitivity at its end). Per direction 6 right-hand sides of its
+    /// perturbed system (7 with an explicit time dependence) and 6 solves; the solves of all
+    /// directions go in lockstep ([`lu_solve_many`]), each with exactly the arithmetic it
+    /// would have alone.
+    pub fn tangents<S: System>(&self, dirs: &[TangentDir<'_, S>]) -> Vec<Step> {
         let n = self.n;
-        let inv_eps = 1.0 / eps;
-        let dir = |i: usize, ti: f64, si: &Vector, out: &mut Vector| {
-            let mut yp = [0.0; NMAX];
-            let mut fp = [0.0; NMAX];
-            for k in 0..n {
-                yp[k] = self.ys[i][k] + eps * si[k];
-            }
-            sys_p.rhs(ti, &yp, &mut fp);
-            for k in 0..n {
-                out[k] = (fp[k] - self.fs[i][k]) * inv_eps;
-            }
-        };
         // stage 1 by hand: its perturbed right-hand side also serves the explicit-t term
+        let firsts: Vec<(Vector, Vector)> = dirs.iter().map(|d| self.first_stage(d)).collect();
+        let starts: Vec<StageStart> = dirs
+            .iter()
+            .zip(&firsts)
+            .map(|(d, (df0, dft))| StageStart {
+                y: d.s0,
+                f0: df0,
+                ft: dft,
+            })
+            .collect();
+        let mut out = vec![Stages::default(); dirs.len()];
+        let (t, t1, h) = (self.t, self.t1, self.h);
+        stages(
+            &self.lu,
+            &self.piv,
+            n,
+            (t, t1, h),
+            self.has_t,
+            &starts,
+            &mut out,
+            |m, i, ti, si, o| {
+                let d = &dirs[m];
+                let mut yp = [0.0; NMAX];
+                let mut fp = [0.0; NMAX];
+                for k in 0..n {
+                    yp[k] = self.ys[i][k] + d.eps * si[k];
+                }
+                d.sys.rhs(ti, &yp, &mut fp);
+                let inv_eps = 1.0 / d.eps;
+                for k in 0..n {
+                    o[k] = (fp[k] - self.fs[i][k]) * inv_eps;
+                }
+            },
+        );
+        out.iter()
+            .zip(dirs)
+            .map(|(st, d)| {
+                let (d2, d3) = st.dense(n);
+                Step {
+                    t0: t,
+                    t1,
+                    n,
+                    y0: *d.s0,
+                    y1: st.y1,
+                    d2,
+                    d3,
+                }
+            })
+            .collect()
+    }
+
+    /// The directional difference of `f` at the step's start, and that of the explicit time
+    /// derivative (zero without one).
+    #[allow(clippy::needless_range_loop)] // the index form mirrors the stage formulas
+    fn first_stage<S: System>(&self, d: &TangentDir<'_, S>) -> (Vector, Vector) {
+        let n = self.n;
+        let inv_eps = 1.0 / d.eps;
         let mut yp = [0.0; NMAX];
         let mut f0p = [0.0; NMAX];
         for k in 0..n {
-            yp[k] = self.ys[0][k] + eps * s0[k];
+            yp[k] = self.ys[0][k] + d.eps * d.s0[k];
         }
-        sys_p.rhs(self.t, &yp, &mut f0p);
+        d.sys.rhs(self.t, &yp, &mut f0p);
         let mut df0 = [0.0; NMAX];
         for k in 0..n {
             df0[k] = (f0p[k] - self.fs[0][k]) * inv_eps;
         }
         let mut dft = [0.0; NMAX];
         let mut ftp = [0.0; NMAX];
-        if self.has_t && sys_p.rhs_t(self.t, &yp, &f0p, &mut ftp) {
+        if self.has_t && d.sys.rhs_t(self.t, &yp, &f0p, &mut ftp) {
             for k in 0..n {
                 dft[k] = (ftp[k] - self.ft[k]) * inv_eps;
             }
         }
-        let st = stages(
-            &self.lu, &self.piv, n, self.t, self.t1, self.h, s0, &df0, self.has_t, &dft, dir,
-        );
-        let (d2, d3) = st.dense(n);
-        Step {
-            t0: self.t,
-            t1: self.t1,
-            n,
-            y0: *s0,
-            y1: st.y1,
-            d2,
-            d3,
-        }
+        (df0, dft)
     }
 }
 
@@ -311,7 +354,7 @@ impl Rodas4 {
     }
 
     /// Keep the factorisation and stage points of every accepted step from now on, for
-    /// [`Factor::tangent`].
+    /// [`Factor::tangents`].
     pub fn keep_factor(&mut self) {
         if self.factor.is_none() {
             self.factor = Some(Box::default());
@@ -443,18 +486,39 @@ impl Rodas4 {
         let Some((lu, piv)) = iteration_matrix(jac, h, n) else {
             return Attempt::Failed;
         };
-        let st = match self.factor.as_deref_mut() {
-            None => stages(&lu, &piv, n, t, t1, h, y, f0, has_t, ft, |_, ti, ys, fs| {
-                sys.rhs(ti, ys, fs)
-            }),
-            Some(keep) => stages(&lu, &piv, n, t, t1, h, y, f0, has_t, ft, |i, ti, ys, fs| {
-                sys.rhs(ti, ys, fs);
-                keep.ys[i] = *ys;
-                keep.fs[i] = *fs;
-            }),
-        };
+        let start = StageStart { y, f0, ft };
+        let mut sts = [Stages::default()];
+        let at = (t, t1, h);
+        let one = std::slice::from_ref(&start);
+        match self.factor.as_deref_mut() {
+            None => stages(
+                &lu,
+                &piv,
+                n,
+                at,
+                has_t,
+                one,
+                &mut sts,
+                |_, _, ti, ys, fs| sys.rhs(ti, ys, fs),
+            ),
+            Some(keep) => stages(
+                &lu,
+                &piv,
+                n,
+                at,
+                has_t,
+                one,
+                &mut sts,
+                |_, i, ti, ys, fs| {
+                    sys.rhs(ti, ys, fs);
+                    keep.ys[i] = *ys;
+                    keep.fs[i] = *fs;
+                },
+            ),
+        }
+        let [st] = sts;
         self.stats.rhs_evals += 5;
-        let err = error_norm(tol, y, &st.y1, &st.k6, n);
+        let err = error_norm(tol, y, &st.y1, &st.k[5], n);
         if !err.is_finite() {
             return Attempt::Failed;
         }
@@ -504,23 +568,18 @@ fn iteration_matrix(jac: &Matrix, h: f64, n: usize) -> Option<(Matrix, [usize; N
 }
 
 /// The stage increments of one attempt and the solution at its end.
+#[derive(Clone, Default)]
 struct Stages {
-    k1: Vector,
-    k2: Vector,
-    k3: Vector,
-    k4: Vector,
-    k5: Vector,
-    /// The correction of the embedded solution: the error estimate.
-    k6: Vector,
+    /// `k[0..5]`: the stage increments; `k[5]`, the correction of the embedded solution, is
+    /// the error estimate.
+    k: [Vector; 6],
     y1: Vector,
 }
 
 impl Stages {
     /// Dense-output coefficients of an accepted step.
     fn dense(&self, n: usize) -> (Vector, Vector) {
-        let Stages {
-            k1, k2, k3, k4, k5, ..
-        } = self;
+        let [k1, k2, k3, k4, k5, _] = &self.k;
         let mut d2 = [0.0; NMAX];
         let mut d3 = [0.0; NMAX];
         for i in 0..n {
@@ -531,100 +590,115 @@ impl Stages {
     }
 }
 
-/// The six RODAS4 stages from `(t, y)` with the factored iteration matrix; `eval(i, t_i, Y_i,
-/// out)` gives the right-hand side at stage point `i` (1..=5, 0-based: stages 2..6; 5
-/// evaluations). A tangent integration runs the same recurrences on its own stage values.
-#[allow(clippy::too_many_arguments)]
-fn stages<F: FnMut(usize, f64, &Vector, &mut Vector)>(
+/// Where one recurrence of a batch starts: the state, `f` there and the explicit time
+/// derivative (read only when `has_t`).
+struct StageStart<'a> {
+    y: &'a Vector,
+    f0: &'a Vector,
+    ft: &'a Vector,
+}
+
+/// The six RODAS4 stages over `(t, t1, h)` with the factored iteration matrix, for each
+/// start in `starts` (into `out`, one per start): the nominal step is a batch of one, the
+/// tangent steps of all directions one batch. `eval(m, i, t_i, Y_i, out)` gives start `m`'s
+/// right-hand side at stage point `i` (1..=5, 0-based: stages 2..6; 5 evaluations each).
+/// Every stage's solves run in lockstep; each recurrence sees the arithmetic it would alone.
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+fn stages<F: FnMut(usize, usize, f64, &Vector, &mut Vector)>(
     lu: &Matrix,
     piv: &[usize; NMAX],
     n: usize,
-    t: f64,
-    t1: f64,
-    h: f64,
-    y: &Vector,
-    f0: &Vector,
+    (t, t1, h): (f64, f64, f64),
     has_t: bool,
-    ft: &Vector,
+    starts: &[StageStart],
+    out: &mut [Stages],
     mut eval: F,
-) -> Stages {
+) {
     let inv_h = 1.0 / h;
-    let mut k1 = [0.0; NMAX];
-    let mut k2 = [0.0; NMAX];
-    let mut k3 = [0.0; NMAX];
-    let mut k4 = [0.0; NMAX];
-    let mut k5 = [0.0; NMAX];
-    let mut k6 = [0.0; NMAX];
+    let tt = |d: f64, ft: &Vector, i: usize| if has_t { h * d * ft[i] } else { 0.0 };
     let mut ys = [0.0; NMAX];
     let mut fs = [0.0; NMAX];
+    let solve = |out: &mut [Stages], s: usize| {
+        if out.len() == 1 {
+            lu_solve(lu, piv, &mut out[0].k[s], n);
+        } else {
+            lu_solve_many(lu, piv, n, out, |o| &mut o.k[s]);
+        }
+    };
 
     // Stage 1
-    for i in 0..n {
-        k1[i] = f0[i] + if has_t { h * D1 * ft[i] } else { 0.0 };
+    for (s, o) in starts.iter().zip(out.iter_mut()) {
+        for i in 0..n {
+            o.k[0][i] = s.f0[i] + tt(D1, s.ft, i);
+        }
     }
-    lu_solve(lu, piv, &mut k1, n);
+    solve(out, 0);
     // Stage 2
-    for i in 0..n {
-        ys[i] = y[i] + A21 * k1[i];
+    for (m, (s, o)) in starts.iter().zip(out.iter_mut()).enumerate() {
+        let [k1, k2, ..] = &mut o.k;
+        for i in 0..n {
+            ys[i] = s.y[i] + A21 * k1[i];
+        }
+        eval(m, 1, t + C2 * h, &ys, &mut fs);
+        for i in 0..n {
+            k2[i] = fs[i] + inv_h * CC21 * k1[i] + tt(D2, s.ft, i);
+        }
     }
-    eval(1, t + C2 * h, &ys, &mut fs);
-    for i in 0..n {
-        k2[i] = fs[i] + inv_h * CC21 * k1[i] + if has_t { h * D2 * ft[i] } else { 0.0 };
-    }
-    lu_solve(lu, piv, &mut k2, n);
+    solve(out, 1);
     // Stage 3
-    for i in 0..n {
-        ys[i] = y[i] + A31 * k1[i] + A32 * k2[i];
+    for (m, (s, o)) in starts.iter().zip(out.iter_mut()).enumerate() {
+        let [k1, k2, k3, ..] = &mut o.k;
+        for i in 0..n {
+            ys[i] = s.y[i] + A31 * k1[i] + A32 * k2[i];
+        }
+        eval(m, 2, t + C3 * h, &ys, &mut fs);
+        for i in 0..n {
+            k3[i] = fs[i] + inv_h * (CC31 * k1[i] + CC32 * k2[i]) + tt(D3, s.ft, i);
+        }
     }
-    eval(2, t + C3 * h, &ys, &mut fs);
-    for i in 0..n {
-        k3[i] = fs[i]
-            + inv_h * (CC31 * k1[i] + CC32 * k2[i])
-            + if has_t { h * D3 * ft[i] } else { 0.0 };
-    }
-    lu_solve(lu, piv, &mut k3, n);
+    solve(out, 2);
     // Stage 4
-    for i in 0..n {
-        ys[i] = y[i] + A41 * k1[i] + A42 * k2[i] + A43 * k3[i];
+    for (m, (s, o)) in starts.iter().zip(out.iter_mut()).enumerate() {
+        let [k1, k2, k3, k4, ..] = &mut o.k;
+        for i in 0..n {
+            ys[i] = s.y[i] + A41 * k1[i] + A42 * k2[i] + A43 * k3[i];
+        }
+        eval(m, 3, t + C4 * h, &ys, &mut fs);
+        for i in 0..n {
+            k4[i] = fs[i] + inv_h * (CC41 * k1[i] + CC42 * k2[i] + CC43 * k3[i]) + tt(D4, s.ft, i);
+        }
     }
-    eval(3, t + C4 * h, &ys, &mut fs);
-    for i in 0..n {
-        k4[i] = fs[i]
-            + inv_h * (CC41 * k1[i] + CC42 * k2[i] + CC43 * k3[i])
-            + if has_t { h * D4 * ft[i] } else { 0.0 };
+    solve(out, 3);
+    // Stage 5 (at t + h; d5 = 0); its stage point waits in y1 for the embedded solution
+    for (m, (s, o)) in starts.iter().zip(out.iter_mut()).enumerate() {
+        let [k1, k2, k3, k4, k5, _] = &mut o.k;
+        for i in 0..n {
+            o.y1[i] = s.y[i] + A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i];
+        }
+        eval(m, 4, t1, &o.y1, &mut fs);
+        for i in 0..n {
+            k5[i] = fs[i] + inv_h * (CC51 * k1[i] + CC52 * k2[i] + CC53 * k3[i] + CC54 * k4[i]);
+        }
     }
-    lu_solve(lu, piv, &mut k4, n);
-    // Stage 5 (at t + h; d5 = 0)
-    for i in 0..n {
-        ys[i] = y[i] + A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i];
-    }
-    eval(4, t1, &ys, &mut fs);
-    for i in 0..n {
-        k5[i] = fs[i] + inv_h * (CC51 * k1[i] + CC52 * k2[i] + CC53 * k3[i] + CC54 * k4[i]);
-    }
-    lu_solve(lu, piv, &mut k5, n);
+    solve(out, 4);
     // Embedded (order 3) solution, then stage 6: its correction is the error estimate.
-    let mut y1 = [0.0; NMAX];
-    for i in 0..n {
-        y1[i] = ys[i] + k5[i];
+    for (m, o) in out.iter_mut().enumerate() {
+        let [k1, k2, k3, k4, k5, k6] = &mut o.k;
+        for i in 0..n {
+            o.y1[i] += k5[i];
+        }
+        eval(m, 5, t1, &o.y1, &mut fs);
+        for i in 0..n {
+            k6[i] = fs[i]
+                + inv_h
+                    * (CC61 * k1[i] + CC62 * k2[i] + CC63 * k3[i] + CC64 * k4[i] + CC65 * k5[i]);
+        }
     }
-    eval(5, t1, &y1, &mut fs);
-    for i in 0..n {
-        k6[i] = fs[i]
-            + inv_h * (CC61 * k1[i] + CC62 * k2[i] + CC63 * k3[i] + CC64 * k4[i] + CC65 * k5[i]);
-    }
-    lu_solve(lu, piv, &mut k6, n);
-    for i in 0..n {
-        y1[i] += k6[i];
-    }
-    Stages {
-        k1,
-        k2,
-        k3,
-        k4,
-        k5,
-        k6,
-        y1,
+    solve(out, 5);
+    for o in out.iter_mut() {
+        for i in 0..n {
+            o.y1[i] += o.k[5][i];
+        }
     }
 }
 
@@ -683,24 +757,80 @@ fn lu_factor(a: &mut Matrix, piv: &mut [usize; NMAX], n: usize) -> bool {
 }
 
 /// Solves `LU x = b` in place (b -> x) with the pivots of [`lu_factor`].
-#[allow(clippy::needless_range_loop)]
 fn lu_solve(a: &Matrix, piv: &[usize; NMAX], b: &mut Vector, n: usize) {
-    for k in 0..n {
-        b.swap(k, piv[k]);
+    assert!(n <= NMAX);
+    for (k, &p) in piv.iter().enumerate().take(n) {
+        b.swap(k, p);
     }
     for i in 0..n {
         let mut s = b[i];
-        for j in 0..i {
-            s -= a[i][j] * b[j];
+        for (aij, bj) in a[i][..i].iter().zip(&b[..i]) {
+            s -= aij * bj;
         }
         b[i] = s;
     }
     for i in (0..n).rev() {
         let mut s = b[i];
-        for j in i + 1..n {
-            s -= a[i][j] * b[j];
+        for (aij, bj) in a[i][i + 1..n].iter().zip(&b[i + 1..n]) {
+            s -= aij * bj;
         }
         b[i] = s / a[i][i];
+    }
+}
+
+/// Right-hand sides [`lu_solve_many`] carries side by side.
+const LANES: usize = 4;
+
+/// [`lu_solve`] for the vector `vec(item)` of every item, `LANES` at a time side by side: each
+/// sees the same operations in the same order as alone (the same bits), while their
+/// independent substitution chains overlap instead of waiting on each other.
+#[allow(clippy::needless_range_loop)] // the index form mirrors lu_solve's kernel
+fn lu_solve_many<T>(
+    a: &Matrix,
+    piv: &[usize; NMAX],
+    n: usize,
+    items: &mut [T],
+    vec: impl Fn(&mut T) -> &mut Vector,
+) {
+    assert!(n <= NMAX);
+    for chunk in items.chunks_mut(LANES) {
+        // x[i][m]: component i of the chunk's m-th vector (unused lanes stay zero)
+        let mut x = [[0.0; LANES]; NMAX];
+        for (m, it) in chunk.iter_mut().enumerate() {
+            let b = vec(it);
+            for k in 0..n {
+                b.swap(k, piv[k]);
+            }
+            for k in 0..n {
+                x[k][m] = b[k];
+            }
+        }
+        for i in 0..n {
+            for j in 0..i {
+                let (l, xj) = (a[i][j], x[j]);
+                for m in 0..LANES {
+                    x[i][m] -= l * xj[m];
+                }
+            }
+        }
+        for i in (0..n).rev() {
+            for j in i + 1..n {
+                let (u, xj) = (a[i][j], x[j]);
+                for m in 0..LANES {
+                    x[i][m] -= u * xj[m];
+                }
+            }
+            let d = a[i][i];
+            for m in 0..LANES {
+                x[i][m] /= d;
+            }
+        }
+        for (m, it) in chunk.iter_mut().enumerate() {
+            let b = vec(it);
+            for k in 0..n {
+                b[k] = x[k][m];
+            }
+        }
     }
 }
 

@@ -5,7 +5,7 @@
 //! # Method
 //! - **Between events** (CVODES/AMICI's staggered scheme on RODAS4): after each accepted
 //!   nominal step the sensitivity `s = dy/dtheta` takes the same step with the same LU
-//!   factorisation ([`Factor::tangent`]); each stage's right-hand side `f_y S_i + f_theta` is
+//!   factorisation ([`Factor::tangents`]); each stage's right-hand side `f_y S_i + f_theta` is
 //!   one right-hand side of the drive built at `theta + eps` and evaluated at
 //!   `Y_i + eps S_i`, less the nominal stage value. The terms of `dJ/dtheta` are dropped (a
 //!   W-method of the sensitivity equations); the tests below measure the result against
@@ -45,7 +45,7 @@ use super::events::{self, Trigger};
 use super::model::{Drive, InMode, Regime};
 use super::{integrate_tracked, validate, LiftOutput, LiftRun, Mode, SimOptions, Tracker};
 use crate::effects::EffectSet;
-use crate::integrate::{Factor, Step, System, Vector, NMAX};
+use crate::integrate::{Factor, Step, System, TangentDir, Vector, NMAX};
 use crate::params::Params;
 use crate::SimError;
 
@@ -226,12 +226,26 @@ impl Tracker for Sens<'_> {
     }
 
     fn step(&mut self, _d: &Drive, r: Regime, _step: &Step, f: &Factor) {
-        for tg in &mut self.tangents {
-            let sys = InMode {
+        let systems: Vec<InMode> = self
+            .tangents
+            .iter()
+            .map(|tg| InMode {
                 drive: &tg.drive,
                 regime: r,
-            };
-            tg.step = Some(f.tangent(&sys, tg.eps, &tg.s));
+            })
+            .collect();
+        let dirs: Vec<TangentDir<InMode>> = systems
+            .iter()
+            .zip(&self.tangents)
+            .map(|(sys, tg)| TangentDir {
+                sys,
+                eps: tg.eps,
+                s0: &tg.s,
+            })
+            .collect();
+        let steps = f.tangents(&dirs);
+        for (tg, st) in self.tangents.iter_mut().zip(steps) {
+            tg.step = Some(st);
         }
     }
 
