@@ -209,29 +209,29 @@ impl Factor {
             })
             .collect();
         let mut out = vec![Stages::default(); dirs.len()];
-        let (t, t1, h) = (self.t, self.t1, self.h);
-        stages(
-            &self.lu,
-            &self.piv,
+        let (t, t1) = (self.t, self.t1);
+        let step = StageMatrix {
+            lu: &self.lu,
+            piv: &self.piv,
             n,
-            (t, t1, h),
-            self.has_t,
-            &starts,
-            &mut out,
-            |m, i, ti, si, o| {
-                let d = &dirs[m];
-                let mut yp = [0.0; NMAX];
-                let mut fp = [0.0; NMAX];
-                for k in 0..n {
-                    yp[k] = self.ys[i][k] + d.eps * si[k];
-                }
-                d.sys.rhs(ti, &yp, &mut fp);
-                let inv_eps = 1.0 / d.eps;
-                for k in 0..n {
-                    o[k] = (fp[k] - self.fs[i][k]) * inv_eps;
-                }
-            },
-        );
+            t,
+            t1,
+            h: self.h,
+            has_t: self.has_t,
+        };
+        stages(&step, &starts, &mut out, |m, i, ti, si, o| {
+            let d = &dirs[m];
+            let mut yp = [0.0; NMAX];
+            let mut fp = [0.0; NMAX];
+            for k in 0..n {
+                yp[k] = self.ys[i][k] + d.eps * si[k];
+            }
+            d.sys.rhs(ti, &yp, &mut fp);
+            let inv_eps = 1.0 / d.eps;
+            for k in 0..n {
+                o[k] = (fp[k] - self.fs[i][k]) * inv_eps;
+            }
+        });
         out.iter()
             .zip(dirs)
             .map(|(st, d)| {
@@ -488,33 +488,23 @@ impl Rodas4 {
         };
         let start = StageStart { y, f0, ft };
         let mut sts = [Stages::default()];
-        let at = (t, t1, h);
+        let step = StageMatrix {
+            lu: &lu,
+            piv: &piv,
+            n,
+            t,
+            t1,
+            h,
+            has_t,
+        };
         let one = std::slice::from_ref(&start);
         match self.factor.as_deref_mut() {
-            None => stages(
-                &lu,
-                &piv,
-                n,
-                at,
-                has_t,
-                one,
-                &mut sts,
-                |_, _, ti, ys, fs| sys.rhs(ti, ys, fs),
-            ),
-            Some(keep) => stages(
-                &lu,
-                &piv,
-                n,
-                at,
-                has_t,
-                one,
-                &mut sts,
-                |_, i, ti, ys, fs| {
-                    sys.rhs(ti, ys, fs);
-                    keep.ys[i] = *ys;
-                    keep.fs[i] = *fs;
-                },
-            ),
+            None => stages(&step, one, &mut sts, |_, _, ti, ys, fs| sys.rhs(ti, ys, fs)),
+            Some(keep) => stages(&step, one, &mut sts, |_, i, ti, ys, fs| {
+                sys.rhs(ti, ys, fs);
+                keep.ys[i] = *ys;
+                keep.fs[i] = *fs;
+            }),
         }
         let [st] = sts;
         self.stats.rhs_evals += 5;
@@ -590,6 +580,19 @@ impl Stages {
     }
 }
 
+/// What every recurrence of one step's stages shares: the factored iteration matrix with its
+/// pivots, the dimension, the step `(t, t1, h)` and whether the system depends on `t`.
+#[derive(Clone, Copy)]
+struct StageMatrix<'a> {
+    lu: &'a Matrix,
+    piv: &'a [usize; NMAX],
+    n: usize,
+    t: f64,
+    t1: f64,
+    h: f64,
+    has_t: bool,
+}
+
 /// Where one recurrence of a batch starts: the state, `f` there and the explicit time
 /// derivative (read only when `has_t`).
 struct StageStart<'a> {
@@ -603,17 +606,22 @@ struct StageStart<'a> {
 /// tangent steps of all directions one batch. `eval(m, i, t_i, Y_i, out)` gives start `m`'s
 /// right-hand side at stage point `i` (1..=5, 0-based: stages 2..6; 5 evaluations each).
 /// Every stage's solves run in lockstep; each recurrence sees the arithmetic it would alone.
-#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+#[allow(clippy::needless_range_loop)]
 fn stages<F: FnMut(usize, usize, f64, &Vector, &mut Vector)>(
-    lu: &Matrix,
-    piv: &[usize; NMAX],
-    n: usize,
-    (t, t1, h): (f64, f64, f64),
-    has_t: bool,
+    step: &StageMatrix,
     starts: &[StageStart],
     out: &mut [Stages],
     mut eval: F,
 ) {
+    let StageMatrix {
+        lu,
+        piv,
+        n,
+        t,
+        t1,
+        h,
+        has_t,
+    } = *step;
     let inv_h = 1.0 / h;
     let tt = |d: f64, ft: &Vector, i: usize| if has_t { h * d * ft[i] } else { 0.0 };
     let mut ys = [0.0; NMAX];
