@@ -754,6 +754,11 @@ fn least_squares_local_fit() {
     );
     let lf = least_squares(&prob, &exp3_params([1.0, 2.0, 0.0]), &LmOptions::default()).unwrap();
     assert!(lf.converged);
+    // the residuals it returns are those of its values, bit for bit
+    let mut r = vec![0.0; n];
+    prob.residuals(&lf.values, &mut r).unwrap();
+    assert_eq!(lf.residuals, r);
+    assert_eq!(lf.cost, r.iter().map(|x| x * x).sum::<f64>());
     assert!((lf.values[0] - 2.0).abs() < 0.05 && (lf.values[1] - 0.8).abs() < 0.05);
     let full = fit(&prob, &exp3_params([1.0, 2.0, 0.0]), &FitOptions::default()).unwrap();
     assert_eq!(full.cost, lf.cost);

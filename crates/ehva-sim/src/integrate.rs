@@ -846,6 +846,44 @@ fn lu_solve_many<T>(
 mod tests {
     use super::*;
 
+    #[test]
+    fn side_by_side_solves_give_each_right_hand_side_the_bits_it_gets_alone() {
+        // a non-symmetric, pivoting 7x7 system and 6 right-hand sides (two LANES chunks)
+        let n = 7;
+        let mut a: Matrix = [[0.0; NMAX]; NMAX];
+        for (i, row) in a.iter_mut().take(n).enumerate() {
+            for (j, x) in row.iter_mut().take(n).enumerate() {
+                *x = ((i * 7 + j * 3) % 11) as f64 / 3.0 - 1.1 + if i == j { 0.3 } else { 0.0 };
+            }
+        }
+        let mut piv = [0usize; NMAX];
+        assert!(lu_factor(&mut a, &mut piv, n));
+        assert!(
+            piv[..n].iter().enumerate().any(|(k, &p)| p != k),
+            "no pivoting: {piv:?}"
+        );
+        let rhs: Vec<Vector> = (0..6)
+            .map(|m| {
+                let mut b = [0.0; NMAX];
+                for (k, x) in b.iter_mut().take(n).enumerate() {
+                    *x = ((m + 1) as f64 * 0.37 + k as f64).sin();
+                }
+                b
+            })
+            .collect();
+        let alone: Vec<Vector> = rhs
+            .iter()
+            .map(|b| {
+                let mut x = *b;
+                lu_solve(&a, &piv, &mut x, n);
+                x
+            })
+            .collect();
+        let mut together = rhs.clone();
+        lu_solve_many(&a, &piv, n, &mut together, |b| b);
+        assert_eq!(alone, together);
+    }
+
     /// Prothero-Robinson: y' = lam (y - g(t)) + g'(t), y = g(t) = sin(t); plus a mild
     /// nonlinear oscillator component to exercise coupling.
     struct Pr {
