@@ -434,7 +434,8 @@ impl<'a> Run<'a> {
     /// test keeps a coordinate whose descent points inwards, but with correlated columns the
     /// Gauss-Newton step can still point out, and the cap on the step's largest move would
     /// then shrink every other coordinate's step to a crawl (each trial projected back onto
-    /// the bound). Such coordinates are held for the iteration, one decomposition at a time.
+    /// the bound). Such coordinates are held for the iteration, one decomposition at a time
+    /// (when every active coordinate is pushed, none is held: the step is projected as before).
     fn decompose_active(
         &self,
         jm: &DMatrix<f64>,

@@ -184,7 +184,7 @@ impl Default for Factor {
 /// `theta + eps` in that direction, the increment `eps`, and the sensitivity `s0` at the
 /// step's start.
 pub struct TangentDir<'a, S> {
-    pub sys: &'a S,
+    pub sys: S,
     pub eps: f64,
     pub s0: &'a Vector,
 }

@@ -226,19 +226,14 @@ impl Tracker for Sens<'_> {
     }
 
     fn step(&mut self, _d: &Drive, r: Regime, _step: &Step, f: &Factor) {
-        let systems: Vec<InMode> = self
+        let dirs: Vec<TangentDir<InMode>> = self
             .tangents
             .iter()
-            .map(|tg| InMode {
-                drive: &tg.drive,
-                regime: r,
-            })
-            .collect();
-        let dirs: Vec<TangentDir<InMode>> = systems
-            .iter()
-            .zip(&self.tangents)
-            .map(|(sys, tg)| TangentDir {
-                sys,
+            .map(|tg| TangentDir {
+                sys: InMode {
+                    drive: &tg.drive,
+                    regime: r,
+                },
                 eps: tg.eps,
                 s0: &tg.s,
             })
