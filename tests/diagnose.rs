@@ -198,6 +198,29 @@ fn finds_hidden_clearance_leakage_on_a_4way_valve() {
     assert!(pf < 0.1 * pg, "pressure-gain RMS {pg} -> {pf}");
 }
 
+/// The default 4-way design with its pressure-gain runs and nothing hidden: the ideal valve's
+/// blocked-load pressure is a staircase in the laps (flat between the rows' spool positions),
+/// which a gradient cannot see. These two draws are the false alarms of the session-6
+/// harness (`flow_force` and `clearance_leakage` absorbed a baseline stuck on the wrong
+/// steps); the baseline must now find the steps and fit every run to the noise.
+#[test]
+fn null_4way_valve_with_its_pressure_gain_runs_selects_nothing() {
+    let sigma = Sensors::default().load_pressure_sigma_pa;
+    for seed in [3001, 3009] {
+        let ds = valve_set(seed, "", |_, _| {}, &ValveDesign::default());
+        let v = expect_selected(&ds, &format!("null-4way-pgain-{seed}"), &[]);
+        for run in ["pgain_7MPa", "pgain_14MPa"] {
+            let rms = v["baseline"]["runs"][run]["rms"]["pl_Pa"].as_f64().unwrap();
+            assert!(
+                rms < 1.3 * sigma,
+                "seed {seed}: {run} RMS {rms} Pa, noise {sigma} Pa"
+            );
+        }
+        let w = v["gain"]["train_weighted_rms_baseline"].as_f64().unwrap();
+        assert!(w < 1.1, "seed {seed}: baseline weighted RMS {w}");
+    }
+}
+
 #[test]
 fn finds_hidden_laminar_transition() {
     let ds = flow_set(

@@ -50,6 +50,9 @@ pub struct Context<'a> {
     pub lm: LmOptions,
     /// Looser options of refits and held-out fits (decisions need the cost to ~1e-7).
     pub lm_quick: LmOptions,
+    /// [`Context::lm_quick`] without plateau rounds, for held-out fits: each starts at an
+    /// optimum of all the runs, on its plateaus, and only refines.
+    pub lm_heldout: LmOptions,
     pub fit: FitOptions,
     /// Relative finite-difference step of the screening Jacobian.
     pub fd_rel: f64,
@@ -111,6 +114,10 @@ impl<'a> Context<'a> {
         Ok(Context {
             data: ProblemData::new(ds, base, weights, options),
             lm_quick: quick(&lm),
+            lm_heldout: LmOptions {
+                plateau_rounds: false,
+                ..quick(&lm)
+            },
             lm,
             fit,
             fd_rel,
@@ -408,7 +415,9 @@ impl Context<'_> {
             .map(|j| {
                 let train: Vec<usize> = (0..nr).filter(|&i| i != j).collect();
                 let lt = self.layout(&train).ok()?;
-                let f = self.local_fit(&lt, effects, set).ok()?;
+                let f = self
+                    .local_fit_with(&lt, effects, set, &self.lm_heldout)
+                    .ok()?;
                 let lj = self.layout(&[j]).ok()?;
                 // the held-out run's own nuisance (initial pressure) is not fitted from it:
                 // back to its rest mean

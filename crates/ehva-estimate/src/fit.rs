@@ -6,6 +6,7 @@ use crate::fd::{self, FdOptions, FdScheme};
 use crate::lm::{self, LmOptions, LmOutcome};
 use crate::multistart::{self, MultiStartOptions, MultiStartSummary, Screened, StartRuns};
 use crate::params::{ParamSet, ParamSpec, Scale, Space};
+use crate::plateau::{self, PlateauSummary};
 use crate::problem::{Block, Objective, Problem, Residuals};
 use crate::profile::{Profile, ProfileEnd, ProfileJob, ProfileOptions, Threshold};
 use crate::stats::{normal_quantile, student_t_quantile};
@@ -183,6 +184,10 @@ pub struct FitResult {
     pub evaluations: usize,
     pub blocks: Vec<BlockReport>,
     pub multistart: Option<MultiStartSummary>,
+    /// The plateau scans after the local runs ([`crate::plateau`]); `None` (and not
+    /// serialised) when the problem declares no plateau parameters.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plateaus: Option<PlateauSummary>,
     /// Weighted residuals at the optimum (not serialised).
     #[serde(skip)]
     pub residuals: Vec<f64>,
@@ -225,7 +230,7 @@ pub fn least_squares(
     };
     let space = params.space();
     let z0 = params.to_internal(&params.free_values());
-    let out = lm::minimize(&obj, &space, &z0, &vec![false; z0.len()], opts)
+    let out = plateau::minimize_observed(&obj, &space, &z0, opts, plateau::Rounds::FULL, &|| {})
         .map_err(FitError::InitialEval)?;
     Ok(LocalFit {
         values: params.to_external(&out.z),
@@ -333,6 +338,7 @@ fn fit_inner(
         _ => unreachable!("the best run is a full run that could be evaluated"),
     };
     let mut evaluations = local.runs.evaluations();
+    let plateaus = opt.plateaus.clone();
     let at_opt = AtOptimum::new(&setup, &opt, &opts.lm)?;
     evaluations += at_opt.evaluations;
     let unc = Uncertainty::new(&setup, &opt, &at_opt, opts);
@@ -372,6 +378,7 @@ fn fit_inner(
             details,
             evaluations,
             multistart,
+            plateaus,
         },
     ))
 }
@@ -498,9 +505,14 @@ fn single_start(
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<Starts, FitError> {
     let ticker = IterationTicker::start(Phase::LocalFit, 1, lm_opts.max_iterations, progress);
-    let out = lm::minimize_observed(&s.obj, &s.space, &s.z0, &vec![false; s.p], lm_opts, &|| {
-        ticker.iteration()
-    })
+    let out = plateau::minimize_observed(
+        &s.obj,
+        &s.space,
+        &s.z0,
+        lm_opts,
+        plateau::Rounds::FULL,
+        &|| ticker.iteration(),
+    )
     .map_err(FitError::InitialEval)?;
     ticker.run_done(out.iterations);
     let runs = StartRuns {
@@ -537,6 +549,7 @@ fn multi_start(
                 &s.space,
                 &starts,
                 lm_opts,
+                plateau::Rounds::FULL,
                 &|| t.iteration(),
                 &|it| t.run_done(it),
             );
@@ -584,6 +597,7 @@ fn screen_and_polish(
         &s.space,
         starts,
         &screen_opts,
+        plateau::Rounds::SCREEN,
         &|| t.iteration(),
         &|it| t.run_done(it),
     );
@@ -626,7 +640,6 @@ fn polish(
         lm_opts.max_iterations,
         progress,
     );
-    let fixed = vec![false; s.p];
     batch
         .par_iter()
         .map(|&i| {
@@ -635,8 +648,14 @@ fn polish(
                 t.run_done(0);
                 return (i, Ok(sc.clone()));
             }
-            let out =
-                lm::minimize_observed(&s.obj, &s.space, &sc.z, &fixed, lm_opts, &|| t.iteration());
+            let out = plateau::minimize_observed(
+                &s.obj,
+                &s.space,
+                &sc.z,
+                lm_opts,
+                plateau::Rounds::FULL,
+                &|| t.iteration(),
+            );
             t.run_done(out.as_ref().map_or(0, |o| o.iterations));
             (i, out)
         })
@@ -1023,6 +1042,7 @@ struct Assembly {
     details: Vec<ParamReport>,
     evaluations: usize,
     multistart: Option<MultiStartSummary>,
+    plateaus: Option<PlateauSummary>,
 }
 
 /// Stage 6: the serialisable result.
@@ -1081,6 +1101,7 @@ fn assemble(s: &Setup, opt: LmOutcome, unc: Uncertainty, a: Assembly) -> FitResu
         evaluations: a.evaluations,
         blocks: unc.block_reports,
         multistart: a.multistart,
+        plateaus: a.plateaus,
         residuals: opt.r,
     }
 }

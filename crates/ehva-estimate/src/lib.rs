@@ -70,6 +70,7 @@ pub mod lm;
 pub mod multistart;
 pub mod noise;
 pub mod params;
+pub mod plateau;
 pub mod problem;
 pub mod profile;
 pub mod rng;
@@ -88,7 +89,8 @@ pub use multistart::{
     StartRecord,
 };
 pub use params::{ParamSet, ParamSpec, Scale};
-pub use problem::{Block, Problem};
+pub use plateau::PlateauSummary;
+pub use problem::{Block, Plateaus, Problem};
 pub use profile::{Profile, ProfileEnd, ProfileOptions, ProfilePoint, Threshold};
 pub use stats::{aic, bic, effective_sample_size, gaussian_loglik, lag1_autocorrelation};
 pub use uncertainty::BlockReport;

@@ -53,6 +53,10 @@ pub struct LmOptions {
     /// `f64::INFINITY` disables it.
     pub max_step_fraction: f64,
     pub fd: FdOptions,
+    /// Whether a run on a problem with plateau parameters follows the plain run with the
+    /// plateau rounds of [`crate::plateau`] (default). Off: the plain run alone, e.g. for a
+    /// run from an optimum that already sits on its plateaus and only needs refining.
+    pub plateau_rounds: bool,
 }
 
 impl Default for LmOptions {
@@ -65,6 +69,7 @@ impl Default for LmOptions {
             lambda_init: 1e-3,
             max_step_fraction: 0.25,
             fd: FdOptions::default(),
+            plateau_rounds: true,
         }
     }
 }
@@ -120,6 +125,8 @@ pub(crate) struct LmOutcome {
     pub iterations: usize,
     pub evaluations: usize,
     pub status: LmStatus,
+    /// What the plateau moves did, when the run made any ([`crate::plateau`]).
+    pub plateaus: Option<crate::plateau::PlateauSummary>,
 }
 
 /// Accepted steps over which a crawl is measured ([`LmStatus::Stalled`]).
@@ -160,17 +167,18 @@ pub(crate) fn minimize_observed(
     run_from(obj, space, z0, None, fixed, opts, on_iteration)
 }
 
-/// [`minimize`] from `z0` whose residuals `r0` the caller has already evaluated (used when
-/// `z0` lies in the box; a point outside it is projected and evaluated again).
-pub(crate) fn minimize_from(
+/// [`minimize_observed`] from `z0` whose residuals `r0` the caller has already evaluated
+/// (used when `z0` lies in the box; a point outside it is projected and evaluated again).
+pub(crate) fn minimize_observed_from(
     obj: &dyn Residuals,
     space: &Space,
     z0: &[f64],
     r0: Vec<f64>,
     fixed: &[bool],
     opts: &LmOptions,
+    on_iteration: &dyn Fn(),
 ) -> Result<LmOutcome, EvalError> {
-    run_from(obj, space, z0, Some(r0), fixed, opts, &|| {})
+    run_from(obj, space, z0, Some(r0), fixed, opts, on_iteration)
 }
 
 fn run_from(
@@ -200,6 +208,7 @@ fn run_from(
         iterations: run.iterations,
         evaluations: run.evaluations,
         status,
+        plateaus: None,
     })
 }
 

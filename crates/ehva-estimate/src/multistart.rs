@@ -13,8 +13,9 @@
 //! does not depend on the screening.
 
 use crate::error::EvalError;
-use crate::lm::{self, LmOptions, LmOutcome};
+use crate::lm::{LmOptions, LmOutcome};
 use crate::params::{ParamSet, Space};
+use crate::plateau;
 use crate::problem::Residuals;
 use crate::rng::Rng;
 use rayon::prelude::*;
@@ -222,21 +223,22 @@ impl StartRuns {
     }
 }
 
-/// Runs every start (in parallel) on `obj` with `lm_opts`; `on_iteration` is called after
-/// each LM iteration, `on_done(iterations)` after each run.
+/// Runs every start (in parallel) on `obj` with `lm_opts` (at most `rounds` plateau rounds
+/// each, [`plateau::minimize_observed`]); `on_iteration` is called after each LM iteration,
+/// `on_done(iterations)` after each run.
 pub(crate) fn run_starts(
     obj: &dyn Residuals,
     space: &Space,
     starts: &[Vec<f64>],
     lm_opts: &LmOptions,
+    rounds: plateau::Rounds,
     on_iteration: &(dyn Fn() + Sync),
     on_done: &(dyn Fn(usize) + Sync),
 ) -> Vec<Result<LmOutcome, EvalError>> {
-    let fixed = vec![false; space.dim()];
     starts
         .par_iter()
         .map(|z| {
-            let out = lm::minimize_observed(obj, space, z, &fixed, lm_opts, on_iteration);
+            let out = plateau::minimize_observed(obj, space, z, lm_opts, rounds, on_iteration);
             on_done(out.as_ref().map_or(0, |o| o.iterations));
             out
         })

@@ -85,7 +85,7 @@ impl ParamSpec {
         }
     }
 
-    fn to_internal(&self, v: f64) -> f64 {
+    pub(crate) fn to_internal(&self, v: f64) -> f64 {
         match self.scale {
             Scale::Linear => v,
             Scale::Log => v.ln(),

@@ -1,7 +1,7 @@
 //! The residual function a fit minimises.
 
 use crate::error::EvalError;
-use crate::params::ParamSet;
+use crate::params::{ParamSet, Space};
 use nalgebra::DMatrix;
 use std::ops::Range;
 
@@ -11,6 +11,18 @@ use std::ops::Range;
 pub struct Block {
     pub name: String,
     pub range: Range<usize>,
+}
+
+/// A free parameter in which some residuals are piecewise constant: they step where it
+/// crosses one of `breakpoints` (external values, any order, repeats allowed, non-finite
+/// ones ignored) and do not depend on it between them; the other residuals may depend on it
+/// smoothly (the Jacobian sees those). Declared by [`Problem::plateaus`]; see
+/// [`crate::plateau`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plateaus {
+    /// Index into `theta`.
+    pub col: usize,
+    pub breakpoints: Vec<f64>,
 }
 
 /// A least-squares problem: weighted residuals `r_i = (model_i - data_i) / sigma_i` as a
@@ -45,6 +57,13 @@ pub trait Problem: Sync {
         None
     }
 
+    /// The free parameters at `theta` in which the residuals step ([`Plateaus`]); a fit
+    /// scans them ([`crate::plateau`]). Empty (the default): the residuals are continuous in
+    /// every parameter.
+    fn plateaus(&self, _theta: &[f64]) -> Vec<Plateaus> {
+        Vec::new()
+    }
+
     /// The problem's own Jacobian `d r / d theta` (external values) at `theta`, for the free
     /// parameters `cols` (indices into `theta`): one column of [`Problem::n_residuals`] values
     /// per entry of `cols`, in order. `r` are the residuals at `theta`. `None` (the default):
@@ -64,6 +83,14 @@ pub trait Problem: Sync {
 pub(crate) trait Residuals: Sync {
     fn n_res(&self) -> usize;
     fn eval(&self, z: &[f64], out: &mut [f64]) -> Result<(), EvalError>;
+    /// The plateau coordinates at `z` inside `space` ([`crate::plateau`]); none by default.
+    fn plateau_columns(&self, _space: &Space, _z: &[f64]) -> crate::plateau::Steps {
+        crate::plateau::Steps::default()
+    }
+    /// The keys of the coordinates, for reports (empty when unknown).
+    fn keys(&self) -> Vec<String> {
+        Vec::new()
+    }
     /// The analytic Jacobian columns `cols` at `z` (internal coordinates), if any.
     fn jacobian(
         &self,
@@ -100,6 +127,14 @@ impl Residuals for Objective<'_> {
             return Err(EvalError::NonFinite { index });
         }
         Ok(())
+    }
+
+    fn plateau_columns(&self, space: &Space, z: &[f64]) -> crate::plateau::Steps {
+        crate::plateau::columns(self.problem, self.set, space, z)
+    }
+
+    fn keys(&self) -> Vec<String> {
+        self.set.free_keys()
     }
 
     /// The problem's Jacobian in external values ([`checked_jacobian`]), chained to the

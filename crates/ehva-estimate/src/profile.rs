@@ -205,7 +205,9 @@ impl ProfileJob<'_> {
             lm_opts.ftol = lm_opts.ftol.max(1e-3 * self.threshold / self.cost_hat);
         }
         let out = match start_r {
-            Some(r) => lm::minimize_from(self.obj, self.space, &zs, r, &fixed, &lm_opts),
+            Some(r) => {
+                lm::minimize_observed_from(self.obj, self.space, &zs, r, &fixed, &lm_opts, &|| {})
+            }
             None => lm::minimize(self.obj, self.space, &zs, &fixed, &lm_opts),
         }
         .map_err(|e| e.to_string())?;

@@ -53,6 +53,13 @@ impl EdgeLaw {
         }
     }
 
+    /// Whether a closed edge (`s <= 0`) passes no flow at any drop: no `clearance_leakage`
+    /// conductance. Then a node whose edges all close has no defined pressure, and one with a
+    /// single open edge sits at that edge's rail (see the `statics` module docs).
+    pub fn seals_when_closed(&self) -> bool {
+        self.leak_coeff == 0.0
+    }
+
     /// Flow through one edge of coefficient `k_q` and signed opening `s` [m], from `p_hi` to
     /// `p_lo` (negative when the drop reverses). MODEL.md 2 with 4.1 laminar_transition and
     /// clearance_leakage.

@@ -295,6 +295,20 @@ fn heading(s: &mut String, fit: &DatasetFit, fixed: &BTreeMap<String, f64>) {
             }
         }
     }
+    if let Some(pl) = &r.plateaus {
+        let _ = writeln!(
+            s,
+            "plateau scan of {} (the blocked-load pressure steps where the spool reaches a lap; \
+             no derivative sees it): {} move{} in {} round{}, cost {:.6e} -> {:.6e}",
+            pl.parameters.join(", "),
+            pl.moves,
+            if pl.moves == 1 { "" } else { "s" },
+            pl.scans,
+            if pl.scans == 1 { "" } else { "s" },
+            pl.cost_before,
+            pl.cost_after
+        );
+    }
 }
 
 /// One line per free parameter: value, standard error, profile interval, unit, and a note

@@ -45,12 +45,13 @@
 //!   model's effects.
 
 use std::borrow::Cow;
+use std::collections::BTreeMap;
 use std::ops::Range;
 
 use ehva_data::{Column, Dataset, Run, Table, TestKind};
 use ehva_estimate::error::EvalError;
 use ehva_estimate::params::{ParamSet, ParamSpec};
-use ehva_estimate::problem::{Block, Problem};
+use ehva_estimate::problem::{Block, Plateaus, Problem};
 use ehva_estimate::stats::{effective_sample_size, lag1_autocorrelation};
 use ehva_sim::{Effect, EffectSet, Params};
 use rayon::prelude::*;
@@ -753,6 +754,11 @@ impl Problem for DatasetProblem<'_> {
         screening_problem(self).map(|p| Box::new(p) as Box<dyn Problem + '_>)
     }
 
+    /// The laps of a 4-way valve whose blocked-load pressure steps ([`plateaus_of`]).
+    fn plateaus(&self, theta: &[f64]) -> Vec<Plateaus> {
+        plateaus_of(self, theta)
+    }
+
     /// From the model's forward sensitivities where every run's device has them
     /// ([`runmodel::Device::predict_with_sensitivities`]), else `None` (finite differences).
     fn jacobian(
@@ -829,6 +835,62 @@ fn wrt_of<'s>(
     Ok(moved.then_some(runmodel::Wrt::Param(&spec.symbol)))
 }
 
+/// The prediction of layout run `k` that the residuals at this very `theta` made, if they did.
+fn last_prediction(p: &DatasetProblem, k: usize, theta: &[f64]) -> Option<Prediction> {
+    p.last[k]
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .as_ref()
+        .filter(|(at, _)| at.as_slice() == theta)
+        .map(|(_, pred)| pred.clone())
+}
+
+/// The free parameters in which the layout's residuals step at `theta`
+/// ([`runmodel::Device::breakpoints`], at the rows the layout fits), for
+/// [`Problem::plateaus`]. A run that cannot be simulated contributes none: the scan that asks
+/// only evaluates candidates, and those evaluations report such a failure themselves.
+fn plateaus_of(p: &DatasetProblem, theta: &[f64]) -> Vec<Plateaus> {
+    let (data, layout, set) = (&*p.data, &*p.layout, &*p.set);
+    let specs: Vec<&ParamSpec> = set.free_specs().collect();
+    let device = runmodel::device(data.ds.device.kind);
+    let mut found: BTreeMap<usize, Plateaus> = BTreeMap::new();
+    for (k, &ri) in layout.runs.iter().enumerate() {
+        let cols: Vec<(usize, runmodel::Wrt)> = (0..specs.len())
+            .filter_map(|c| {
+                let w = wrt_of(data, set, theta, ri, c, specs[c]).ok().flatten()?;
+                Some((c, w))
+            })
+            .collect();
+        let Ok(si) = data.sim_inputs(p.effects, set, theta, ri, false) else {
+            continue;
+        };
+        let wrt: Vec<runmodel::Wrt> = cols.iter().map(|(_, w)| *w).collect();
+        let pred = || match last_prediction(p, k, theta) {
+            Some(pred) => Ok(pred),
+            None => predict_from(
+                &si.model,
+                &si.params,
+                data.ds.device.kind,
+                si.run,
+                si.pa0_pa,
+            ),
+        };
+        let Ok(steps) = device.breakpoints(&si.model, &si.params, si.run, &pred, &wrt) else {
+            continue;
+        };
+        for ((c, _), b) in cols.iter().zip(steps) {
+            let Some(b) = b else { continue };
+            let pl = found.entry(*c).or_insert_with(|| Plateaus {
+                col: *c,
+                breakpoints: Vec::new(),
+            });
+            let rows = layout.slots[k].iter().flat_map(|s| s.rows.iter());
+            pl.breakpoints.extend(rows.map(|&i| b[i]));
+        }
+    }
+    found.into_values().collect()
+}
+
 /// Run `k` of the layout's Jacobian rows for the free columns `cols` (one vector per column),
 /// from the device's sensitivities; `None` when the device has none.
 fn run_jacobian(
@@ -862,13 +924,7 @@ fn run_jacobian(
     if let Err(e) = device.check_run(si.run) {
         return Some(Err(failed(e)));
     }
-    // the prediction the residuals at this very point made, if they did
-    let nominal = p.last[k]
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .as_ref()
-        .filter(|(at, _)| at.as_slice() == theta)
-        .map(|(_, pred)| pred.clone());
+    let nominal = last_prediction(p, k, theta);
     let (_, sens) = match device.predict_with_sensitivities(
         &si.model,
         &si.params,

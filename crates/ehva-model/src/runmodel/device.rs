@@ -81,6 +81,21 @@ pub trait Device: Sync {
     ) -> Option<Result<(Prediction, Vec<Sensitivity>), ModelError>> {
         None
     }
+
+    /// Where the prediction of `run` with `p` (made by `pred` when needed) steps in each of
+    /// `wrt`: per row, the value of that parameter at which the row's channel jumps, while
+    /// between such values the channel does not depend on it (an edge that seals, MODEL.md
+    /// 2.1). `None` for a `wrt` the prediction is continuous in (the default: every one).
+    fn breakpoints(
+        &self,
+        _model: &Model,
+        _p: &Params,
+        _run: &Run,
+        _pred: &dyn Fn() -> Result<Prediction, ModelError>,
+        wrt: &[Wrt],
+    ) -> Result<Vec<Option<Vec<f64>>>, ModelError> {
+        Ok(vec![None; wrt.len()])
+    }
 }
 
 /// The registry: the device of a dataset's kind.

@@ -154,6 +154,34 @@ impl Device for Stand {
             .collect();
         Some(Ok((Prediction::Static(out), sens)))
     }
+    /// The 4-way blocked-load pressure's steps in the laps ([`statics::lap_breakpoints`]).
+    fn breakpoints(
+        &self,
+        model: &Model,
+        p: &Params,
+        run: &Run,
+        pred: &dyn Fn() -> Result<Prediction, ModelError>,
+        wrt: &[Wrt],
+    ) -> Result<Vec<Option<Vec<f64>>>, ModelError> {
+        let none = vec![None; wrt.len()];
+        if run.test != TestKind::BlockedLoadPressure
+            || model.servovalve == ServovalveModel::FlapperNozzle
+        {
+            return Ok(none);
+        }
+        let Prediction::Static(out) = pred()? else {
+            return Ok(none);
+        };
+        self.with_static_run(model, run, |sr, effects| {
+            Ok(wrt
+                .iter()
+                .map(|w| match w {
+                    Wrt::Param(s) => statics::lap_breakpoints(p, effects, sr, &out, s),
+                    Wrt::InitialPressure => None,
+                })
+                .collect())
+        })
+    }
 }
 
 impl Stand {

@@ -236,6 +236,67 @@ pub fn simulate_static(
     })
 }
 
+/// A metering edge's signed opening at a spool position (MODEL.md 2).
+type Opening = fn(&Params, f64) -> f64;
+
+/// The values of lap `symbol` at which the measured channel of `run` steps, one per row
+/// (`NaN`: the row does not step in it), with the undefined-pressure reading of the module
+/// docs (MODEL.md 2.1). On a 4-way blocked-load run whose edges seal when closed, a port
+/// whose other edge is closed at a row sits at the midpoint while the edge is closed and at
+/// its rail once it opens: the row's pressure jumps at `s = 0`, i.e. at `x_PA = x`,
+/// `x_BT = x` (`s_PA`, `s_BT` rise with `x`), `x_AT = -x`, `x_PB = -x`, with `x` the row's
+/// spool (`out.x_m`), and does not depend on the lap on either side of it. (With the other
+/// edge open the pressure moves continuously as the edge closes: no step.) So the cost of a
+/// fit is piecewise constant in the lap there, and its derivative says nothing of where the
+/// steps belong. `None`: another test, a 3-way valve, a leaking edge, not a lap, or a port
+/// that no row seals at `p` (then the steps are not where the fit is).
+pub fn lap_breakpoints(
+    p: &Params,
+    effects: EffectSet,
+    run: &StaticRun,
+    out: &StaticOutput,
+    symbol: &str,
+) -> Option<Vec<f64>> {
+    let stepped = run.valve == ValveKind::FourWay
+        && run.test == StaticTest::BlockedLoadPressure
+        && crate::edges::EdgeLaw::new(p, effects).seals_when_closed();
+    if !stepped {
+        return None;
+    }
+    // MODEL.md 2: s_PA = x - x_PA, s_AT = -x - x_AT, s_PB = -x - x_PB, s_BT = x - x_BT; each
+    // lap's step sits at sign * x, where the port's other edge (its opening at x) is closed
+    let (sign, own, other): (f64, Opening, Opening) = match symbol {
+        "x_PA" => (1.0, |p, x| x - p.x_PA, |p, x| -x - p.x_AT),
+        "x_AT" => (-1.0, |p, x| -x - p.x_AT, |p, x| x - p.x_PA),
+        "x_PB" => (-1.0, |p, x| -x - p.x_PB, |p, x| x - p.x_BT),
+        "x_BT" => (1.0, |p, x| x - p.x_BT, |p, x| -x - p.x_PB),
+        _ => return None,
+    };
+    // only while some row has the port sealed (both its edges closed, the pressure at the
+    // midpoint): otherwise the port's pressure is continuous around the current laps
+    // (an underlapped port), and the steps lie where the lap would have to cross the other
+    // edge's whole underlap first
+    if !out
+        .x_m
+        .iter()
+        .any(|&x| own(p, x) <= 0.0 && other(p, x) <= 0.0)
+    {
+        return None;
+    }
+    let b: Vec<f64> = out
+        .x_m
+        .iter()
+        .map(|&x| {
+            if other(p, x) <= 0.0 {
+                sign * x
+            } else {
+                f64::NAN
+            }
+        })
+        .collect();
+    b.iter().any(|v| v.is_finite()).then_some(b)
+}
+
 /// The pump pressure and the valve drop (`pressure_flow`) of row `k` of a validated run.
 fn row_conditions(run: &StaticRun, k: usize) -> (f64, f64) {
     match (run.test, run.dp_pa) {

@@ -1395,3 +1395,87 @@ fn play_and_lag_helpers() {
     first_order_lag(&t, &mut y, 0.5);
     assert_eq!(y, [1.0, 1.0, 1.0]);
 }
+
+#[test]
+fn blocked_load_pressure_steps_only_at_the_lap_breakpoints() {
+    // overlapped sealing edges: p_L is flat in each lap between the rows' spool positions
+    let p = Params {
+        x_PA: 4e-6,
+        x_AT: 6e-6,
+        x_PB: 5e-6,
+        x_BT: 7e-6,
+        ..Params::default()
+    };
+    let i = updown(-0.01, 0.01, 40);
+    let r = run(
+        ValveKind::FourWay,
+        BL,
+        14.0 * MPA,
+        Input::Current(&i),
+        None,
+        None,
+    );
+    let o = sim(&p, EffectSet::NONE, &r);
+    for (sym, v) in [
+        ("x_PA", 4e-6),
+        ("x_AT", 6e-6),
+        ("x_PB", 5e-6),
+        ("x_BT", 7e-6),
+    ] {
+        let b = lap_breakpoints(&p, EffectSet::NONE, &r, &o, sym).unwrap();
+        assert_eq!(b.len(), i.len());
+        // a row steps only where the port's other edge is closed
+        assert!(b.iter().any(|v| v.is_nan()) && b.iter().any(|v| v.is_finite()));
+        let mut sorted: Vec<f64> = b.iter().copied().filter(|v| v.is_finite()).collect();
+        sorted.sort_by(f64::total_cmp);
+        // the neighbours of the lap among the breakpoints, and a point on either side of one
+        let above = *sorted.iter().find(|&&x| x > v).unwrap();
+        let below = *sorted.iter().rev().find(|&&x| x <= v).unwrap();
+        let at = |lap: f64| {
+            let mut q = p.clone();
+            q.set(sym, lap).unwrap();
+            sim(&q, EffectSet::NONE, &r).pl_pa.unwrap()
+        };
+        let base = o.pl_pa.clone().unwrap();
+        assert_eq!(
+            at(0.5 * (v + above) + 0.25 * (above - v)),
+            base,
+            "{sym} inside"
+        );
+        assert_eq!(
+            at(below + 1e-3 * (v - below).max(1e-9)),
+            base,
+            "{sym} inside, low"
+        );
+        assert_ne!(at(above + 1e-3 * (above - v)), base, "{sym} across {above}");
+    }
+    // continuous cases: a leaking edge, another symbol, another test
+    let leaky = Params {
+        c_r: 2e-6,
+        ..p.clone()
+    };
+    let e = EffectSet::NONE.with(Effect::ClearanceLeakage);
+    let ol = sim(&leaky, e, &r);
+    assert!(lap_breakpoints(&leaky, e, &r, &ol, "x_PA").is_none());
+    assert!(lap_breakpoints(&p, EffectSet::NONE, &r, &o, "K_PA").is_none());
+    // an underlapped port A (no row seals it): its laps step nowhere near; B still does
+    let under = Params {
+        x_PA: -3e-6,
+        x_AT: -2e-6,
+        ..p.clone()
+    };
+    let ou = sim(&under, EffectSet::NONE, &r);
+    assert!(lap_breakpoints(&under, EffectSet::NONE, &r, &ou, "x_PA").is_none());
+    assert!(lap_breakpoints(&under, EffectSet::NONE, &r, &ou, "x_AT").is_none());
+    assert!(lap_breakpoints(&under, EffectSet::NONE, &r, &ou, "x_PB").is_some());
+    let fr = run(
+        ValveKind::FourWay,
+        NL4,
+        7.0 * MPA,
+        Input::Current(&i),
+        None,
+        None,
+    );
+    let of = sim(&p, EffectSet::NONE, &fr);
+    assert!(lap_breakpoints(&p, EffectSet::NONE, &fr, &of, "x_PA").is_none());
+}
