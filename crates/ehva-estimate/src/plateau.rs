@@ -308,95 +308,154 @@ pub(crate) fn minimize_observed(
     if !opts.plateau_rounds || rounds.max == 0 {
         return Ok(first);
     }
-    let mut steps = obj.plateau_columns(space, &first.z);
+    let steps = obj.plateau_columns(space, &first.z);
     if steps.is_empty() {
         return Ok(first);
     }
-    let (mut z, mut r) = (first.z.clone(), first.r.clone());
     let keys = obj.keys();
-    let dof = (obj.n_res().saturating_sub(z.len())).max(1) as f64;
-    let mut summary = PlateauSummary {
-        parameters: steps
-            .cols
-            .iter()
-            .filter_map(|c| keys.get(c.j).cloned())
-            .collect(),
-        scans: 0,
-        moves: 0,
-        cost_before: first.cost,
-        cost_after: first.cost,
-        evaluations: first.evaluations,
+    let mut d = Descent {
+        obj,
+        space,
+        opts,
+        probe_opts: LmOptions {
+            max_iterations: opts.max_iterations.min(TWIN_PROBE_ITERATIONS),
+            ..opts.clone()
+        },
+        fixed,
+        on_iteration,
+        summary: PlateauSummary {
+            parameters: steps
+                .cols
+                .iter()
+                .filter_map(|c| keys.get(c.j).cloned())
+                .collect(),
+            scans: 0,
+            moves: 0,
+            cost_before: first.cost,
+            cost_after: first.cost,
+            evaluations: first.evaluations,
+        },
+        iterations: first.iterations,
     };
-    let probe_opts = LmOptions {
-        max_iterations: opts.max_iterations.min(TWIN_PROBE_ITERATIONS),
-        ..opts.clone()
-    };
-    let local_with = |z: &[f64], r: Vec<f64>, steps: &Steps, opts: &LmOptions| {
-        let held = plateau_box(space, steps, z);
-        lm::minimize_observed_from(obj, &held, z, r, &fixed, opts, on_iteration)
-    };
-    let local = |z: &[f64], r: Vec<f64>, steps: &Steps| local_with(z, r, steps, opts);
-    let mut iterations = first.iterations;
-    let mut best: Option<LmOutcome> = None;
-    while summary.scans < rounds.max.max(1) {
-        let round_start = best.as_ref().map_or(summary.cost_before, |b| b.cost);
-        let min_gain = SCAN_GAIN * round_start / dof;
-        let (zs, rs, moves, evals) = scan(obj, (z.clone(), r.clone()), &steps, min_gain);
-        summary.scans += 1;
-        summary.moves += moves;
-        summary.evaluations += evals;
-        let mut next = local(&zs, rs, &steps)?;
-        summary.evaluations += next.evaluations;
-        iterations += next.iterations;
-        let pairs = if rounds.twins {
-            twins(&steps)
-        } else {
-            Vec::new()
-        };
-        for (a, b) in pairs {
-            let mut zt = next.z.clone();
-            zt.swap(a, b);
-            let Some(rt) = residuals_at(obj, &zt) else {
-                continue;
-            };
-            let probe = local_with(&zt, rt, &steps, &probe_opts)?;
-            summary.evaluations += 1 + probe.evaluations;
-            iterations += probe.iterations;
-            if probe.cost >= next.cost - min_gain {
-                continue;
-            }
-            let swapped = local(&probe.z, probe.r, &steps)?;
-            summary.evaluations += swapped.evaluations;
-            iterations += swapped.iterations;
-            if swapped.cost < next.cost - min_gain {
-                summary.moves += 1;
-                next = swapped;
-            }
-        }
-        let gained = round_start - next.cost;
-        if best.is_none() || gained > 0.0 {
-            (z, r) = (next.z.clone(), next.r.clone());
-            best = Some(next);
-        }
-        if gained <= min_gain {
-            break;
-        }
-        steps = obj.plateau_columns(space, &z);
-        if steps.is_empty() {
-            break;
-        }
-    }
+    let best = d.rounds(&first, steps, rounds)?;
     let best = match best {
         Some(b) if b.cost <= first.cost => b,
         _ => first,
     };
-    summary.cost_after = best.cost;
+    d.summary.cost_after = best.cost;
     Ok(LmOutcome {
-        evaluations: summary.evaluations,
-        iterations,
-        plateaus: Some(summary),
+        evaluations: d.summary.evaluations,
+        iterations: d.iterations,
+        plateaus: Some(d.summary),
         ..best
     })
+}
+
+/// The rounds of [`minimize_observed`] after its plain run, and the work they did.
+struct Descent<'a> {
+    obj: &'a dyn Residuals,
+    space: &'a Space,
+    opts: &'a LmOptions,
+    /// The options of a twin exchange's probe ([`TWIN_PROBE_ITERATIONS`]).
+    probe_opts: LmOptions,
+    fixed: Vec<bool>,
+    on_iteration: &'a dyn Fn(),
+    summary: PlateauSummary,
+    /// LM iterations, over every run.
+    iterations: usize,
+}
+
+impl Descent<'_> {
+    /// Rounds from the plain run `first` while each gains more than [`SCAN_GAIN`] residual
+    /// variances; the last improving round's run (`None`: none ran).
+    fn rounds(
+        &mut self,
+        first: &LmOutcome,
+        mut steps: Steps,
+        rounds: Rounds,
+    ) -> Result<Option<LmOutcome>, EvalError> {
+        let dof = (self.obj.n_res().saturating_sub(first.z.len())).max(1) as f64;
+        let (mut z, mut r) = (first.z.clone(), first.r.clone());
+        let mut best: Option<LmOutcome> = None;
+        while self.summary.scans < rounds.max.max(1) {
+            let round_start = best.as_ref().map_or(first.cost, |b| b.cost);
+            let min_gain = SCAN_GAIN * round_start / dof;
+            let (zs, rs, moves, evals) = scan(self.obj, (z.clone(), r.clone()), &steps, min_gain);
+            self.summary.scans += 1;
+            self.summary.moves += moves;
+            self.summary.evaluations += evals;
+            let mut next = self.local(&zs, rs, &steps, false)?;
+            if rounds.twins {
+                next = self.exchange_twins(next, &steps, min_gain)?;
+            }
+            let gained = round_start - next.cost;
+            if best.is_none() || gained > 0.0 {
+                (z, r) = (next.z.clone(), next.r.clone());
+                best = Some(next);
+            }
+            if gained <= min_gain {
+                break;
+            }
+            steps = self.obj.plateau_columns(self.space, &z);
+            if steps.is_empty() {
+                break;
+            }
+        }
+        Ok(best)
+    }
+
+    /// A local run from `(z, r)` held to the plateaus of `steps` (a twin probe's short one
+    /// with `probe`), counted.
+    fn local(
+        &mut self,
+        z: &[f64],
+        r: Vec<f64>,
+        steps: &Steps,
+        probe: bool,
+    ) -> Result<LmOutcome, EvalError> {
+        let held = plateau_box(self.space, steps, z);
+        let opts = if probe { &self.probe_opts } else { self.opts };
+        let out = lm::minimize_observed_from(
+            self.obj,
+            &held,
+            z,
+            r,
+            &self.fixed,
+            opts,
+            self.on_iteration,
+        )?;
+        self.summary.evaluations += out.evaluations;
+        self.iterations += out.iterations;
+        Ok(out)
+    }
+
+    /// `next`, or the better run after exchanging a pair of twin columns ([`twins`]): each
+    /// exchange is probed with a short held run and run on only when the probe already gains.
+    fn exchange_twins(
+        &mut self,
+        mut next: LmOutcome,
+        steps: &Steps,
+        min_gain: f64,
+    ) -> Result<LmOutcome, EvalError> {
+        for (a, b) in twins(steps) {
+            let mut zt = next.z.clone();
+            zt.swap(a, b);
+            let Some(rt) = residuals_at(self.obj, &zt) else {
+                continue;
+            };
+            self.summary.evaluations += 1;
+            let probe = self.local(&zt, rt, steps, true)?;
+            if probe.cost >= next.cost - min_gain {
+                continue;
+            }
+            let swapped = self.local(&probe.z, probe.r, steps, false)?;
+            if swapped.cost < next.cost - min_gain {
+                self.summary.moves += 1;
+                next = swapped;
+            }
+        }
+        Ok(next)
+    }
 }
 
 #[cfg(test)]
