@@ -126,27 +126,20 @@ impl Column {
     }
 }
 
-/// The plateau coordinates of a problem at a point.
-#[derive(Default)]
-pub(crate) struct Steps {
-    cols: Vec<Column>,
-}
-
-impl Steps {
-    fn is_empty(&self) -> bool {
-        self.cols.is_empty()
-    }
-}
-
 /// The plateau coordinates of `problem` at the internal point `z` of `set`, for the
 /// parameters that have candidates inside the box `space`.
-pub(crate) fn columns(problem: &dyn Problem, set: &ParamSet, space: &Space, z: &[f64]) -> Steps {
+pub(crate) fn columns(
+    problem: &dyn Problem,
+    set: &ParamSet,
+    space: &Space,
+    z: &[f64],
+) -> Vec<Column> {
     let theta = set.to_external(z);
     let specs: Vec<_> = set.free_specs().collect();
-    let mut out = Steps::default();
+    let mut out: Vec<Column> = Vec::new();
     for pl in problem.plateaus(&theta) {
         let j = pl.col;
-        if j >= specs.len() || out.cols.iter().any(|c| c.j == j) {
+        if j >= specs.len() || out.iter().any(|c| c.j == j) {
             continue;
         }
         let internal = |v: f64| Some(specs[j].to_internal(v)).filter(|z| z.is_finite());
@@ -166,7 +159,7 @@ pub(crate) fn columns(problem: &dyn Problem, set: &ParamSet, space: &Space, z: &
         breakpoints.sort_by(f64::total_cmp);
         breakpoints.dedup();
         if !candidates.is_empty() {
-            out.cols.push(Column {
+            out.push(Column {
                 j,
                 breakpoints,
                 candidates,
@@ -219,12 +212,12 @@ fn cost(r: &[f64]) -> f64 {
 fn scan(
     obj: &dyn Residuals,
     (mut z, mut r): (Vec<f64>, Vec<f64>),
-    steps: &Steps,
+    cols: &[Column],
     min_gain: f64,
 ) -> (Vec<f64>, Vec<f64>, usize, usize) {
     let (mut moves, mut evaluations) = (0, 0);
     let mut now = cost(&r);
-    for col in &steps.cols {
+    for col in cols {
         let trial = |v: f64| {
             let mut zc = z.clone();
             zc[col.j] = v;
@@ -261,9 +254,9 @@ fn scan(
 
 /// The box of a local run from `z`: `space` with each plateau column held to its plateau,
 /// where the cost is smooth.
-fn plateau_box(space: &Space, steps: &Steps, z: &[f64]) -> Space {
+fn plateau_box(space: &Space, cols: &[Column], z: &[f64]) -> Space {
     let mut b = space.clone();
-    for c in &steps.cols {
+    for c in cols {
         (b.lo[c.j], b.hi[c.j]) = c.interval(z[c.j], space.lo[c.j], space.hi[c.j]);
     }
     b
@@ -275,8 +268,7 @@ fn plateau_box(space: &Space, steps: &Steps, z: &[f64]) -> Space {
 /// scan cannot find such an exchange (moving one alone merges two steps); a local run after
 /// it, which lets the smooth part and the parameters that go with each follow, shows whether
 /// it is better.
-fn twins(steps: &Steps) -> Vec<(usize, usize)> {
-    let cols = &steps.cols;
+fn twins(cols: &[Column]) -> Vec<(usize, usize)> {
     let mut out = Vec::new();
     for (i, a) in cols.iter().enumerate() {
         for b in &cols[i + 1..] {
@@ -308,8 +300,8 @@ pub(crate) fn minimize_observed(
     if !opts.plateau_rounds || rounds.max == 0 {
         return Ok(first);
     }
-    let steps = obj.plateau_columns(space, &first.z);
-    if steps.is_empty() {
+    let cols = obj.plateau_columns(space, &first.z);
+    if cols.is_empty() {
         return Ok(first);
     }
     let keys = obj.keys();
@@ -324,11 +316,7 @@ pub(crate) fn minimize_observed(
         fixed,
         on_iteration,
         summary: PlateauSummary {
-            parameters: steps
-                .cols
-                .iter()
-                .filter_map(|c| keys.get(c.j).cloned())
-                .collect(),
+            parameters: cols.iter().filter_map(|c| keys.get(c.j).cloned()).collect(),
             scans: 0,
             moves: 0,
             cost_before: first.cost,
@@ -337,7 +325,7 @@ pub(crate) fn minimize_observed(
         },
         iterations: first.iterations,
     };
-    let best = d.rounds(&first, steps, rounds)?;
+    let best = d.rounds(&first, cols, rounds)?;
     let best = match best {
         Some(b) if b.cost <= first.cost => b,
         _ => first,
@@ -371,22 +359,22 @@ impl Descent<'_> {
     fn rounds(
         &mut self,
         first: &LmOutcome,
-        mut steps: Steps,
+        mut cols: Vec<Column>,
         rounds: Rounds,
     ) -> Result<Option<LmOutcome>, EvalError> {
         let dof = (self.obj.n_res().saturating_sub(first.z.len())).max(1) as f64;
         let (mut z, mut r) = (first.z.clone(), first.r.clone());
         let mut best: Option<LmOutcome> = None;
-        while self.summary.scans < rounds.max.max(1) {
+        while self.summary.scans < rounds.max {
             let round_start = best.as_ref().map_or(first.cost, |b| b.cost);
             let min_gain = SCAN_GAIN * round_start / dof;
-            let (zs, rs, moves, evals) = scan(self.obj, (z.clone(), r.clone()), &steps, min_gain);
+            let (zs, rs, moves, evals) = scan(self.obj, (z.clone(), r.clone()), &cols, min_gain);
             self.summary.scans += 1;
             self.summary.moves += moves;
             self.summary.evaluations += evals;
-            let mut next = self.local(&zs, rs, &steps, false)?;
+            let mut next = self.local(&zs, rs, &cols, false)?;
             if rounds.twins {
-                next = self.exchange_twins(next, &steps, min_gain)?;
+                next = self.exchange_twins(next, &cols, min_gain)?;
             }
             let gained = round_start - next.cost;
             if best.is_none() || gained > 0.0 {
@@ -396,24 +384,24 @@ impl Descent<'_> {
             if gained <= min_gain {
                 break;
             }
-            steps = self.obj.plateau_columns(self.space, &z);
-            if steps.is_empty() {
+            cols = self.obj.plateau_columns(self.space, &z);
+            if cols.is_empty() {
                 break;
             }
         }
         Ok(best)
     }
 
-    /// A local run from `(z, r)` held to the plateaus of `steps` (a twin probe's short one
+    /// A local run from `(z, r)` held to the plateaus of `cols` (a twin probe's short one
     /// with `probe`), counted.
     fn local(
         &mut self,
         z: &[f64],
         r: Vec<f64>,
-        steps: &Steps,
+        cols: &[Column],
         probe: bool,
     ) -> Result<LmOutcome, EvalError> {
-        let held = plateau_box(self.space, steps, z);
+        let held = plateau_box(self.space, cols, z);
         let opts = if probe { &self.probe_opts } else { self.opts };
         let out = lm::minimize_observed_from(
             self.obj,
@@ -434,21 +422,21 @@ impl Descent<'_> {
     fn exchange_twins(
         &mut self,
         mut next: LmOutcome,
-        steps: &Steps,
+        cols: &[Column],
         min_gain: f64,
     ) -> Result<LmOutcome, EvalError> {
-        for (a, b) in twins(steps) {
+        for (a, b) in twins(cols) {
             let mut zt = next.z.clone();
             zt.swap(a, b);
             let Some(rt) = residuals_at(self.obj, &zt) else {
                 continue;
             };
             self.summary.evaluations += 1;
-            let probe = self.local(&zt, rt, steps, true)?;
+            let probe = self.local(&zt, rt, cols, true)?;
             if probe.cost >= next.cost - min_gain {
                 continue;
             }
-            let swapped = self.local(&probe.z, probe.r, steps, false)?;
+            let swapped = self.local(&probe.z, probe.r, cols, false)?;
             if swapped.cost < next.cost - min_gain {
                 self.summary.moves += 1;
                 next = swapped;

@@ -84,8 +84,8 @@ pub(crate) trait Residuals: Sync {
     fn n_res(&self) -> usize;
     fn eval(&self, z: &[f64], out: &mut [f64]) -> Result<(), EvalError>;
     /// The plateau coordinates at `z` inside `space` ([`crate::plateau`]); none by default.
-    fn plateau_columns(&self, _space: &Space, _z: &[f64]) -> crate::plateau::Steps {
-        crate::plateau::Steps::default()
+    fn plateau_columns(&self, _space: &Space, _z: &[f64]) -> Vec<crate::plateau::Column> {
+        Vec::new()
     }
     /// The keys of the coordinates, for reports (empty when unknown).
     fn keys(&self) -> Vec<String> {
@@ -129,7 +129,7 @@ impl Residuals for Objective<'_> {
         Ok(())
     }
 
-    fn plateau_columns(&self, space: &Space, z: &[f64]) -> crate::plateau::Steps {
+    fn plateau_columns(&self, space: &Space, z: &[f64]) -> Vec<crate::plateau::Column> {
         crate::plateau::columns(self.problem, self.set, space, z)
     }
 

@@ -236,9 +236,6 @@ pub fn simulate_static(
     })
 }
 
-/// A metering edge's signed opening at a spool position (MODEL.md 2).
-type Opening = fn(&Params, f64) -> f64;
-
 /// The values of lap `symbol` at which the measured channel of `run` steps, one per row
 /// (`NaN`: the row does not step in it), with the undefined-pressure reading of the module
 /// docs (MODEL.md 2.1). On a 4-way blocked-load run whose edges seal when closed, a port
@@ -263,36 +260,28 @@ pub fn lap_breakpoints(
     if !stepped {
         return None;
     }
-    // MODEL.md 2: s_PA = x - x_PA, s_AT = -x - x_AT, s_PB = -x - x_PB, s_BT = x - x_BT; each
-    // lap's step sits at sign * x, where the port's other edge (its opening at x) is closed
-    let (sign, own, other): (f64, Opening, Opening) = match symbol {
-        "x_PA" => (1.0, |p, x| x - p.x_PA, |p, x| -x - p.x_AT),
-        "x_AT" => (-1.0, |p, x| -x - p.x_AT, |p, x| x - p.x_PA),
-        "x_PB" => (-1.0, |p, x| -x - p.x_PB, |p, x| x - p.x_BT),
-        "x_BT" => (1.0, |p, x| x - p.x_BT, |p, x| -x - p.x_PB),
+    // each lap's step sits at sign * x (its opening rises with sign * x), where the port's
+    // other edge is closed; indices into `stand::openings_4way` (PA, AT, PB, BT)
+    let (sign, own_edge, other_edge) = match symbol {
+        "x_PA" => (1.0, 0, 1),
+        "x_AT" => (-1.0, 1, 0),
+        "x_PB" => (-1.0, 2, 3),
+        "x_BT" => (1.0, 3, 2),
         _ => return None,
     };
+    let own = |x: f64| stand::openings_4way(p, x)[own_edge];
+    let other = |x: f64| stand::openings_4way(p, x)[other_edge];
     // only while some row has the port sealed (both its edges closed, the pressure at the
     // midpoint): otherwise the port's pressure is continuous around the current laps
     // (an underlapped port), and the steps lie where the lap would have to cross the other
     // edge's whole underlap first
-    if !out
-        .x_m
-        .iter()
-        .any(|&x| own(p, x) <= 0.0 && other(p, x) <= 0.0)
-    {
+    if !out.x_m.iter().any(|&x| own(x) <= 0.0 && other(x) <= 0.0) {
         return None;
     }
     let b: Vec<f64> = out
         .x_m
         .iter()
-        .map(|&x| {
-            if other(p, x) <= 0.0 {
-                sign * x
-            } else {
-                f64::NAN
-            }
-        })
+        .map(|&x| if other(x) <= 0.0 { sign * x } else { f64::NAN })
         .collect();
     b.iter().any(|v| v.is_finite()).then_some(b)
 }

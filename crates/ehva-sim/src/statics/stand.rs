@@ -12,6 +12,12 @@ use crate::servovalve::{clamp_travel, steady_spool};
 use crate::ServovalveModel;
 
 /// The stands' stopping rule for [`illinois`]: on the residual alone, with the last iterate.
+/// The 4-way edges' signed openings at spool `x`, in the order PA, AT, PB, BT (MODEL.md 2:
+/// `s_PA = x - x_PA`, `s_AT = -x - x_AT`, `s_PB = -x - x_PB`, `s_BT = x - x_BT`).
+pub(super) fn openings_4way(p: &Params, x: f64) -> [f64; 4] {
+    [x - p.x_PA, -x - p.x_AT, -x - p.x_PB, x - p.x_BT]
+}
+
 fn on_residual(tol_f: f64) -> Illinois {
     Illinois {
         tol_x: 0.0,
@@ -264,8 +270,8 @@ impl<'a> Stand<'a> {
             };
             return [a, PortEq::Absent];
         }
-        // MODEL.md 2, 4-way openings.
-        let s = (x - p.x_PA, -x - p.x_AT, -x - p.x_PB, x - p.x_BT);
+        let [s_pa, s_at, s_pb, s_bt] = openings_4way(p, x);
+        let s = (s_pa, s_at, s_pb, s_bt);
         match self.test {
             // Load p_L = p_A - p_B: 0 with A and B joined; from the valve drop in pressure_flow.
             StaticTest::NoLoadFlow { .. } | StaticTest::PressureFlow => {
@@ -372,7 +378,7 @@ impl<'a> Stand<'a> {
         if !self.four_way {
             return self.point_three_way(x, pv, dp, sgn, pilot, pa);
         }
-        let (s_pa, s_at, s_pb, s_bt) = (x - p.x_PA, -x - p.x_AT, -x - p.x_PB, x - p.x_BT);
+        let [s_pa, s_at, s_pb, s_bt] = openings_4way(p, x);
         let (q_pa, q_pb) = (
             law.flow(p.K_PA, s_pa, pv, pa),
             law.flow(p.K_PB, s_pb, pv, pb),
