@@ -19,6 +19,11 @@ lint:
     cargo fmt --all --check
     cargo clippy --workspace --all-targets -- -D warnings
 
+# Regenerate every shipped output under DIR (compare with `diff -r DIR/experiments experiments`).
+regenerate DIR:
+    cargo build --release
+    bash experiments/regenerate.sh target/release/ehva {{DIR}}
+
 # Validate every bundled dataset.
 validate:
     for d in datasets/*/; do cargo run --release -q -- validate "$d" || exit 1; done
