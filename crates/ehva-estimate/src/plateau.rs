@@ -29,7 +29,7 @@ use rayon::prelude::*;
 use crate::error::EvalError;
 use crate::lm::{self, LmOptions, LmOutcome};
 use crate::params::{ParamSet, Space};
-use crate::problem::{Problem, Residuals};
+use crate::problem::{sum_sq, Problem, Residuals};
 
 /// How much plateau work a local run does ([`minimize_observed`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -202,10 +202,6 @@ fn residuals_at(obj: &dyn Residuals, z: &[f64]) -> Option<Vec<f64>> {
     Some(r)
 }
 
-fn cost(r: &[f64]) -> f64 {
-    r.iter().map(|x| x * x).sum()
-}
-
 /// One Gauss-Seidel pass from `(z, r)`: each column in turn goes to its cheapest candidate
 /// when that gains more than `min_gain`. Returns the point, its residuals, the moves and the
 /// evaluations.
@@ -216,7 +212,7 @@ fn scan(
     min_gain: f64,
 ) -> (Vec<f64>, Vec<f64>, usize, usize) {
     let (mut moves, mut evaluations) = (0, 0);
-    let mut now = cost(&r);
+    let mut now = sum_sq(&r);
     for col in cols {
         let trial = |v: f64| {
             let mut zc = z.clone();
@@ -226,7 +222,7 @@ fn scan(
         let costs: Vec<Option<f64>> = col
             .candidates
             .par_iter()
-            .map(|&v| residuals_at(obj, &trial(v)).map(|r| cost(&r)))
+            .map(|&v| residuals_at(obj, &trial(v)).map(|r| sum_sq(&r)))
             .collect();
         evaluations += costs.len();
         // the first of equal costs: deterministic whatever the threads did
@@ -243,7 +239,7 @@ fn scan(
             let zc = trial(col.candidates[k]);
             evaluations += 1;
             if let Some(rc) = residuals_at(obj, &zc) {
-                now = cost(&rc);
+                now = sum_sq(&rc);
                 (z, r) = (zc, rc);
                 moves += 1;
             }

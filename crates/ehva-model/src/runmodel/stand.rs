@@ -154,6 +154,7 @@ impl Device for Stand {
             .collect();
         Some(Ok((Prediction::Static(out), sens)))
     }
+
     /// The 4-way blocked-load pressure's steps in the laps ([`statics::lap_breakpoints`]).
     fn breakpoints(
         &self,

@@ -11,13 +11,13 @@ use crate::roots::{illinois, Illinois, Pick};
 use crate::servovalve::{clamp_travel, steady_spool};
 use crate::ServovalveModel;
 
-/// The stands' stopping rule for [`illinois`]: on the residual alone, with the last iterate.
 /// The 4-way edges' signed openings at spool `x`, in the order PA, AT, PB, BT (MODEL.md 2:
 /// `s_PA = x - x_PA`, `s_AT = -x - x_AT`, `s_PB = -x - x_PB`, `s_BT = x - x_BT`).
 pub(super) fn openings_4way(p: &Params, x: f64) -> [f64; 4] {
     [x - p.x_PA, -x - p.x_AT, -x - p.x_PB, x - p.x_BT]
 }
 
+/// The stands' stopping rule for [`illinois`]: on the residual alone, with the last iterate.
 fn on_residual(tol_f: f64) -> Illinois {
     Illinois {
         tol_x: 0.0,
